@@ -1,0 +1,343 @@
+"""Camera geometry: the `Camera` pytree, projection, back-projection, rotations, Psi and Gamma.
+
+Frames (decided once for the whole library, see README "Conventions"):
+- **World**: millimetres, right-handed, **z up**, floor at z = 0 (Human3.6M's and the mocap
+  npz's frame). The vertical axis used by the cycle's "rotate about the vertical axis" is
+  `WORLD_UP_AXIS` (z).
+- **Camera**: x right, y down, z forward (pinhole). `Xc = R X + t`.
+- **Gamma world** (supplementary, "extrinsic parameters from the capsule"): the pelvis at the
+  origin and R = Rx(theta_x) Ry(theta_y), so R = I is a level camera and the vertical is the
+  camera's -y axis. `GAMMA_FROM_WORLD` maps our z-up world into it, so a Gamma camera is a
+  regular `Camera` on the canonical world frame.
+
+Every function is pure `jnp`, batched over leading dimensions and jit/vmap/grad-able. Camera
+fields broadcast against the pose's leading dimensions: a pose (..., J, 3) goes with camera
+fields (..., 2) / (..., 3, 3), or with an unbatched camera.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from epoch_jax import skeleton
+
+WORLD_UP_AXIS = 2  # z is up in the canonical world frame
+
+# Depth (mm) below which a point counts as "at or behind the camera". `project` clamps the
+# depth to this value so the result stays finite; `in_front` gives the validity mask.
+MIN_DEPTH_MM = 1.0
+
+# Gamma world coordinates = GAMMA_FROM_WORLD @ world coordinates:
+# x -> x, world y (horizontal) -> Gamma z (forward), world z (up) -> Gamma -y (camera y down).
+GAMMA_FROM_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], np.float32)
+
+
+@jax.tree_util.register_pytree_node_class
+class Camera:
+    """A batch of pinhole cameras.
+
+    Args:
+      f: (..., 2) focal lengths (f_w, f_h) in pixels.
+      c: (..., 2) principal point (c_w, c_h) in pixels.
+      R: (..., 3, 3) world-to-camera rotation.
+      t: (..., 3) translation in mm (`Xc = R X + t`).
+      s: (..., 2) the supplementary's scale factor (s_w, s_h); ones when absent.
+    """
+
+    __slots__ = ("R", "c", "f", "s", "t")
+
+    def __init__(self, f, c, R, t, s=None):
+        f, c, R, t = (jnp.asarray(a) for a in (f, c, R, t))
+        s = jnp.ones_like(f) if s is None else jnp.asarray(s)
+        _check_last_dims("f", f, (2,))
+        _check_last_dims("c", c, (2,))
+        _check_last_dims("R", R, (3, 3))
+        _check_last_dims("t", t, (3,))
+        _check_last_dims("s", s, (2,))
+        self.f, self.c, self.R, self.t, self.s = f, c, R, t, s
+
+    def tree_flatten(self):
+        return (self.f, self.c, self.R, self.t, self.s), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        # Bypass __init__: under jit/vmap the leaves may be tracers or placeholders.
+        obj = object.__new__(cls)
+        obj.f, obj.c, obj.R, obj.t, obj.s = children
+        return obj
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Leading (batch) dimensions shared by the fields."""
+        return jnp.broadcast_shapes(
+            self.f.shape[:-1], self.c.shape[:-1], self.R.shape[:-2], self.t.shape[:-1],
+            self.s.shape[:-1],
+        )  # fmt: skip
+
+    @property
+    def K(self) -> jax.Array:
+        """(..., 3, 3) intrinsic matrix (zero skew)."""
+        zero = jnp.zeros_like(self.f[..., 0])
+        one = jnp.ones_like(zero)
+        rows = (
+            (self.f[..., 0], zero, self.c[..., 0]),
+            (zero, self.f[..., 1], self.c[..., 1]),
+            (zero, zero, one),
+        )
+        return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+    @property
+    def extrinsic(self) -> jax.Array:
+        """(..., 3, 4) the [R | t] matrix."""
+        R = jnp.broadcast_to(self.R, (*self.batch_shape, 3, 3))
+        t = jnp.broadcast_to(self.t, (*self.batch_shape, 3))
+        return jnp.concatenate([R, t[..., None]], axis=-1)
+
+    @property
+    def center(self) -> jax.Array:
+        """(..., 3) camera centre in world coordinates, -R^T t."""
+        return -jnp.einsum("...ji,...j->...i", self.R, self.t)
+
+    def __getitem__(self, index) -> Camera:
+        """Index the batch dimensions of every field, e.g. `cam[2]` or `cam[:, None]`."""
+        return jax.tree.map(lambda a: a[index], self)
+
+    def broadcast_to(self, batch_shape) -> Camera:
+        """Broadcast every field to the given batch shape."""
+        batch_shape = tuple(batch_shape)
+        return Camera(
+            jnp.broadcast_to(self.f, (*batch_shape, 2)),
+            jnp.broadcast_to(self.c, (*batch_shape, 2)),
+            jnp.broadcast_to(self.R, (*batch_shape, 3, 3)),
+            jnp.broadcast_to(self.t, (*batch_shape, 3)),
+            jnp.broadcast_to(self.s, (*batch_shape, 2)),
+        )
+
+    def __repr__(self) -> str:
+        return f"Camera(batch_shape={self.batch_shape})"
+
+
+def _check_last_dims(name: str, a: Any, dims: tuple[int, ...]) -> None:
+    shape = getattr(a, "shape", None)
+    if shape is None:
+        return
+    if len(shape) < len(dims) or tuple(shape[len(shape) - len(dims) :]) != dims:
+        want = "(..., " + ", ".join(map(str, dims)) + ")"
+        raise ValueError(f"Camera.{name}: expected shape {want}, got {tuple(shape)}")
+
+
+def _check_points(name: str, points, dim: int) -> None:
+    if points.ndim < 2 or points.shape[-1] != dim:
+        raise ValueError(f"{name}: expected shape (..., J, {dim}), got {tuple(points.shape)}")
+
+
+def to_camera_frame(points: jax.Array, cam: Camera) -> jax.Array:
+    """(..., J, 3) world mm -> (..., J, 3) camera frame mm, `R X + t`."""
+    points = jnp.asarray(points)
+    _check_points("points", points, 3)
+    return jnp.einsum("...ij,...nj->...ni", cam.R, points) + cam.t[..., None, :]
+
+
+def from_camera_frame(points_cam: jax.Array, cam: Camera) -> jax.Array:
+    """(..., J, 3) camera frame mm -> (..., J, 3) world mm, `R^T (Xc - t)`."""
+    points_cam = jnp.asarray(points_cam)
+    _check_points("points_cam", points_cam, 3)
+    return jnp.einsum("...ji,...nj->...ni", cam.R, points_cam - cam.t[..., None, :])
+
+
+def depth(points: jax.Array, cam: Camera) -> jax.Array:
+    """(..., J, 3) world mm -> (..., J) camera-frame z in mm."""
+    return to_camera_frame(points, cam)[..., 2]
+
+
+def in_front(points: jax.Array, cam: Camera, min_depth: float = MIN_DEPTH_MM) -> jax.Array:
+    """(..., J, 3) -> (..., J) bool: the point lies more than `min_depth` mm in front."""
+    return depth(points, cam) > min_depth
+
+
+def project(points: jax.Array, cam: Camera, min_depth: float = MIN_DEPTH_MM) -> jax.Array:
+    """Full-perspective projection, (..., J, 3) world mm -> (..., J, 2) pixels.
+
+    `u = f_w Xc_x / Xc_z + c_w`, `v = f_h Xc_y / Xc_z + c_h`. Points at or behind the camera
+    (z <= min_depth) are projected with z clamped to `min_depth`: the result is finite (and far
+    outside any image) rather than inf/NaN, and its gradient w.r.t. z is zero there. Use
+    `in_front` for the validity mask.
+    """
+    xc = to_camera_frame(points, cam)
+    z = jnp.maximum(xc[..., 2:3], min_depth)
+    return cam.f[..., None, :] * xc[..., :2] / z + cam.c[..., None, :]
+
+
+def back_project(x2d: jax.Array, depth: jax.Array, cam: Camera) -> jax.Array:
+    """Exact inverse of `project` given depth: (..., J, 2) px, (..., J) mm -> (..., J, 3) world."""
+    x2d, depth = jnp.asarray(x2d), jnp.asarray(depth)
+    _check_points("x2d", x2d, 2)
+    if depth.shape != x2d.shape[:-1]:
+        raise ValueError(f"depth: expected shape {tuple(x2d.shape[:-1])}, got {depth.shape}")
+    ray = (x2d - cam.c[..., None, :]) / cam.f[..., None, :]
+    xc = jnp.concatenate([ray * depth[..., None], depth[..., None]], axis=-1)
+    return from_camera_frame(xc, cam)
+
+
+def weak_project(points: jax.Array, cam: Camera, root: int = skeleton.ROOT) -> jax.Array:
+    """Weak-perspective projection (the ablation's W row): every joint divided by the root depth.
+
+    (..., J, 3) world mm -> (..., J, 2) px: `u = f_w Xc_x / Z_root + c_w`. The root depth is
+    clamped to `MIN_DEPTH_MM` like `project`.
+    """
+    xc = to_camera_frame(points, cam)
+    z = jnp.maximum(xc[..., root : root + 1, 2:3], MIN_DEPTH_MM)
+    return cam.f[..., None, :] * xc[..., :2] / z + cam.c[..., None, :]
+
+
+def weak_back_project(
+    x2d: jax.Array, depth: jax.Array, cam: Camera, root: int = skeleton.ROOT
+) -> jax.Array:
+    """Inverse of `weak_project` given per-joint depth: the image plane is scaled by the root depth.
+
+    (..., J, 2) px, (..., J) mm -> (..., J, 3) world mm.
+    """
+    x2d, depth = jnp.asarray(x2d), jnp.asarray(depth)
+    _check_points("x2d", x2d, 2)
+    ray = (x2d - cam.c[..., None, :]) / cam.f[..., None, :]
+    xc = jnp.concatenate([ray * depth[..., root : root + 1, None], depth[..., None]], axis=-1)
+    return from_camera_frame(xc, cam)
+
+
+def projection_fns(model: str):
+    """(project, back_project) for the camera model `'full'` (perspective) or `'weak'`."""
+    if model == "full":
+        return project, back_project
+    if model == "weak":
+        return weak_project, weak_back_project
+    raise ValueError(f"camera_model: expected 'full' or 'weak', got {model!r}")
+
+
+# ----------------------------------------------------------------------------- rotations
+def _rot(angle, axis: int) -> jax.Array:
+    angle = jnp.asarray(angle)
+    cos, sin = jnp.cos(angle), jnp.sin(angle)
+    zero, one = jnp.zeros_like(angle), jnp.ones_like(angle)
+    if axis == 0:
+        rows = ((one, zero, zero), (zero, cos, -sin), (zero, sin, cos))
+    elif axis == 1:
+        rows = ((cos, zero, sin), (zero, one, zero), (-sin, zero, cos))
+    else:
+        rows = ((cos, -sin, zero), (sin, cos, zero), (zero, zero, one))
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def rot_x(angle) -> jax.Array:
+    """(...) radians -> (..., 3, 3) right-handed rotation about x (supplementary's Rx)."""
+    return _rot(angle, 0)
+
+
+def rot_y(angle) -> jax.Array:
+    """(...) radians -> (..., 3, 3) right-handed rotation about y (supplementary's Ry)."""
+    return _rot(angle, 1)
+
+
+def rot_z(angle) -> jax.Array:
+    """(...) radians -> (..., 3, 3) right-handed rotation about z."""
+    return _rot(angle, 2)
+
+
+def rotation_xy(theta_x, theta_y) -> jax.Array:
+    """`Rx(theta_x) @ Ry(theta_y)`, the supplementary's Gamma rotation: (...) -> (..., 3, 3)."""
+    return rot_x(theta_x) @ rot_y(theta_y)
+
+
+def rotation_about_vertical(angle) -> jax.Array:
+    """(...) radians -> (..., 3, 3) rotation about the world vertical axis (`WORLD_UP_AXIS`)."""
+    return _rot(angle, WORLD_UP_AXIS)
+
+
+def rotate_about_vertical(points: jax.Array, angle, root: int = skeleton.ROOT) -> jax.Array:
+    """Rotate poses about the vertical axis through their root joint.
+
+    Args:
+      points: (..., J, 3) world mm.
+      angle: (...) radians, one per pose.
+    Returns:
+      (..., J, 3). Heights (z) and the root are unchanged.
+    """
+    points = jnp.asarray(points)
+    _check_points("points", points, 3)
+    pivot = points[..., root : root + 1, :]
+    rot = rotation_about_vertical(angle)
+    return jnp.einsum("...ij,...nj->...ni", rot, points - pivot) + pivot
+
+
+def inverse_rotate_about_vertical(points: jax.Array, angle, root: int = skeleton.ROOT):
+    """Exact inverse of `rotate_about_vertical` (the root is the fixed point of both)."""
+    return rotate_about_vertical(points, -jnp.asarray(angle), root)
+
+
+# ----------------------------------------------------------------------------- Gamma and Psi
+def translation_from_depth(w_p, f, c) -> jax.Array:
+    """Supplementary: t = (-c_w w_p / f_w, -c_h w_p / f_h, w_p), so the world origin (pelvis)
+    projects to (u, v) = (0, 0). `w_p` (...), `f`, `c` (..., 2) -> (..., 3)."""
+    w_p = jnp.asarray(w_p)
+    txy = -jnp.asarray(c) * w_p[..., None] / jnp.asarray(f)
+    return jnp.concatenate([txy, w_p[..., None]], axis=-1)
+
+
+def camera_from_gamma(gamma_mean, f, c, s=None) -> Camera:
+    """The RegNet camera from the mean of the Gamma capsule.
+
+    Args:
+      gamma_mean: (..., 3) = (theta_x, theta_y, w_p) in radians, radians, mm.
+      f, c, s: (..., 2) intrinsics from `psi_intrinsics` (crop-centred, scaled coordinates).
+    Returns:
+      A `Camera` on the canonical z-up world whose origin is the pelvis: R = Rx Ry @
+      GAMMA_FROM_WORLD (theta_z = 0, R orthogonal by construction), t from `translation_from_depth`.
+    """
+    gamma_mean = jnp.asarray(gamma_mean)
+    _check_last_dims("gamma_mean", gamma_mean, (3,))
+    R = rotation_xy(gamma_mean[..., 0], gamma_mean[..., 1]) @ jnp.asarray(GAMMA_FROM_WORLD)
+    t = translation_from_depth(gamma_mean[..., 2], f, c)
+    return Camera(f, c, R, t, s)
+
+
+def psi_intrinsics(image_size, box, crop_size: float = 224.0, mu_h: float = 1.0):
+    """Model Psi: intrinsics of the square crop from the full image size and the box.
+
+    Args:
+      image_size: (..., 2) full image (W_full, H_full) in px.
+      box: (..., 4) box (left, top, width, height) in full-image px, before resizing.
+      crop_size: side of the resized crop (the supplementary's W = H = 224).
+      mu_h: the supplementary's mean root-head length, in crop pixels; 1 leaves the
+        coordinates in crop pixels.
+
+    Returns:
+      (f, c, s), each (..., 2): s = crop_size / (box_size mu_h); f = sqrt(W_full^2 + H_full^2) s
+      (CLIFF's focal from the image diagonal); c = (C - box_corner - box_size / 2) s with C the
+      full-image centre.
+
+    Coordinates. The returned camera maps to *crop-centred scaled* coordinates
+    `x = (u_full - box_corner - box_size / 2) s`, i.e. `(u_crop - crop_size / 2) / mu_h` in
+    the resized crop. The supplementary writes `C_w - LEFT - W / 2` with W the crop size;
+    since LEFT is in full-image pixels, only the box half-size `W_BB / 2` makes the crop camera
+    consistent with the full-image camera (a point projects to the same crop pixel either way,
+    tests/test_camera.py), so that is what is implemented.
+    """
+    image_size, box = jnp.asarray(image_size), jnp.asarray(box)
+    _check_last_dims("image_size", image_size, (2,))
+    _check_last_dims("box", box, (4,))
+    corner, size = box[..., :2], box[..., 2:]
+    s = crop_size / (size * mu_h)
+    focal = jnp.sqrt(jnp.sum(image_size**2, axis=-1, keepdims=True))
+    f = focal * s
+    c = (image_size / 2.0 - corner - size / 2.0) * s
+    return f, c, s
+
+
+def full_image_to_crop(x2d, box, crop_size: float = 224.0, mu_h: float = 1.0):
+    """(..., J, 2) full-image px -> crop-centred scaled coordinates of `psi_intrinsics`."""
+    box = jnp.asarray(box)
+    corner, size = box[..., None, :2], box[..., None, 2:]
+    return (jnp.asarray(x2d) - corner - size / 2.0) * crop_size / (size * mu_h)
