@@ -51,8 +51,14 @@ class Camera:
     __slots__ = ("R", "c", "f", "s", "t")
 
     def __init__(self, f, c, R, t, s=None):
-        f, c, R, t = (jnp.asarray(a) for a in (f, c, R, t))
-        s = jnp.ones_like(f) if s is None else jnp.asarray(s)
+        # Keep numpy fields as numpy (datasets hold cameras on the host and are sliced into
+        # batches there); anything else becomes a jax array.
+        f, c, R, t = (_as_array(a) for a in (f, c, R, t))
+        s = (
+            (np.ones_like(f) if isinstance(f, np.ndarray) else jnp.ones_like(f))
+            if s is None
+            else _as_array(s)
+        )
         _check_last_dims("f", f, (2,))
         _check_last_dims("c", c, (2,))
         _check_last_dims("R", R, (3, 3))
@@ -109,16 +115,23 @@ class Camera:
     def broadcast_to(self, batch_shape) -> Camera:
         """Broadcast every field to the given batch shape."""
         batch_shape = tuple(batch_shape)
+        xp = np if isinstance(self.f, np.ndarray) else jnp
         return Camera(
-            jnp.broadcast_to(self.f, (*batch_shape, 2)),
-            jnp.broadcast_to(self.c, (*batch_shape, 2)),
-            jnp.broadcast_to(self.R, (*batch_shape, 3, 3)),
-            jnp.broadcast_to(self.t, (*batch_shape, 3)),
-            jnp.broadcast_to(self.s, (*batch_shape, 2)),
+            xp.broadcast_to(self.f, (*batch_shape, 2)),
+            xp.broadcast_to(self.c, (*batch_shape, 2)),
+            xp.broadcast_to(self.R, (*batch_shape, 3, 3)),
+            xp.broadcast_to(self.t, (*batch_shape, 3)),
+            xp.broadcast_to(self.s, (*batch_shape, 2)),
         )
 
     def __repr__(self) -> str:
         return f"Camera(batch_shape={self.batch_shape})"
+
+
+def _as_array(a):
+    if isinstance(a, np.ndarray | jax.Array):
+        return a
+    return jnp.asarray(a)
 
 
 def _check_last_dims(name: str, a: Any, dims: tuple[int, ...]) -> None:
