@@ -1,0 +1,239 @@
+"""Step checkpoints of a train state (orbax `CheckpointManager`), verified on restore.
+
+Layout: `DIRECTORY/<step>/{state, meta}`; `meta` is JSON holding the step, a checksum of every
+state leaf and the caller's metadata. Restoring always goes through an abstract target (shapes,
+dtypes and shardings of a freshly built state), so arrays come back where the live state puts
+them and the result is the caller's own pytree type (e.g. a `TrainState` with its `apply_fn`
+and `tx`). A checkpoint that fails to load or whose checksums differ (a truncated or deleted
+file, a crash while a disk was failing) is reported with a `CorruptCheckpointWarning`, the
+previous one is used, and the bad step directory is moved to `DIRECTORY_corrupt/` so the run
+can save that step again.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import warnings
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+CHECKPOINT_DIR = "checkpoints"  # WORKDIR/checkpoints
+DEFAULT_MAX_TO_KEEP = 3
+
+
+class CorruptCheckpointWarning(UserWarning):
+    """A checkpoint could not be restored and an older one was used instead."""
+
+
+class CheckpointError(RuntimeError):
+    """No checkpoint in the directory could be restored."""
+
+
+class Restored(NamedTuple):
+    step: int
+    state: Any
+    metadata: dict
+
+
+def abstract_like(state: Any) -> Any:
+    """The restore target for `state`: `jax.ShapeDtypeStruct`s keeping shapes, dtypes and
+    shardings, and the pytree's own node types."""
+    return jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
+
+
+def _leaf_checksum(x: Any) -> int:
+    """A uint32 checksum of the bits of one array."""
+    if jax.dtypes.issubdtype(getattr(x, "dtype", None), jax.dtypes.prng_key):
+        x = jax.random.key_data(x)
+    a = np.ascontiguousarray(np.asarray(x)).reshape(-1)
+    if a.dtype == np.bool_:
+        words = a.astype(np.uint32)
+    else:
+        if np.iscomplexobj(a):
+            a = np.concatenate([a.real, a.imag])
+        unsigned = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint32}[a.dtype.itemsize]
+        words = a.view(unsigned).astype(np.uint32)  # 8-byte items become two words
+    # Weighting each word by an odd, position-dependent factor makes any single changed word
+    # change the sum (odd numbers are invertible mod 2**32) and swapped words almost always;
+    # the arithmetic wraps mod 2**32 on purpose.
+    weights = 2 * np.arange(words.size, dtype=np.uint32) + 1
+    return int(np.sum(words * weights, dtype=np.uint32))
+
+
+def state_checksums(state: Any) -> list[int]:
+    """One uint32 checksum per array leaf of `state` (stored with each checkpoint).
+
+    Computed on the host (no compilation per state structure); a save already copies the
+    state to the host, so this adds one more device-to-host copy per checkpoint.
+    """
+    return [_leaf_checksum(x) for x in jax.tree.leaves(state)]
+
+
+class Checkpointer:
+    """Saves and restores one run's step checkpoints; keeps the newest `max_to_keep`.
+
+    Saves are asynchronous: `save` returns once the arrays are copied to the host (so the
+    caller may donate or overwrite them right away) and the files are written in the
+    background. Use it as a context manager (or call `close`) so pending writes finish.
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        *,
+        max_to_keep: int = DEFAULT_MAX_TO_KEEP,
+        async_save: bool = True,
+    ):
+        if max_to_keep < 1:
+            raise ValueError(f"max_to_keep must be >= 1, received {max_to_keep}")
+        self.directory = Path(directory).resolve()
+        policies = ocp.checkpoint_managers
+        options = ocp.CheckpointManagerOptions(
+            preservation_policy=policies.LatestN(max_to_keep),
+            enable_async_checkpointing=async_save,
+            create=True,
+        )
+        self._manager = ocp.CheckpointManager(
+            self.directory, options=options, item_names=("state", "meta")
+        )
+
+    def __enter__(self) -> Checkpointer:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def all_steps(self) -> list[int]:
+        """Every saved step, ascending (including one still being written)."""
+        return sorted(self._manager.all_steps())
+
+    def latest_step(self) -> int | None:
+        """The newest saved step, or None when there is none."""
+        return self._manager.latest_step()
+
+    def save(self, step: int, state: Any, *, metadata: dict | None = None) -> None:
+        """Checkpoint `state` as `step` (asynchronously). `metadata` must be JSON-able."""
+        latest = self.latest_step()
+        if latest is not None and step <= latest:
+            raise ValueError(
+                f"cannot save step {step}: {self.directory} already holds step {latest} "
+                "(steps must increase)"
+            )
+        meta = {
+            "step": int(step),
+            "checksums": state_checksums(state),
+            "metadata": dict(metadata or {}),
+        }
+        saved = self._manager.save(
+            int(step),
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)
+            ),
+        )
+        if not saved:
+            raise RuntimeError(f"orbax declined to save step {step} in {self.directory}")
+
+    def restore(self, abstract_state: Any, step: int | None = None) -> Restored:
+        """Restore onto `abstract_state` (a live state or `abstract_like(state)`).
+
+        With `step=None`, the newest checkpoint that loads and verifies; newer ones that do
+        not are reported (one `CorruptCheckpointWarning` naming their steps and directories)
+        and moved to `DIRECTORY_corrupt/`.
+        With an explicit `step`, that checkpoint or an error.
+
+        Raises:
+          FileNotFoundError: the directory holds no checkpoint (or not `step`).
+          CheckpointError: no checkpoint could be restored; nothing is moved.
+        """
+        self.wait()
+        abstract_state = abstract_like(abstract_state)
+        steps = self.all_steps()
+        if step is not None:
+            if step not in steps:
+                raise FileNotFoundError(
+                    f"no checkpoint for step {step} in {self.directory} (it holds {steps})"
+                )
+            return self._restore_step(abstract_state, step)
+        if not steps:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        failures: list[tuple[int, Exception]] = []
+        for candidate in reversed(steps):
+            try:
+                restored = self._restore_step(abstract_state, candidate)
+            except Exception as err:  # any read, decode or checksum error means "corrupt"
+                failures.append((candidate, err))
+                continue
+            if failures:
+                self._move_aside([s for s, _ in failures])
+                warnings.warn(
+                    "; ".join(
+                        f"checkpoint for step {s} ({self.directory / str(s)}) cannot be restored "
+                        f"({type(e).__name__}: {_first_line(e)})"
+                        for s, e in failures
+                    )
+                    + f". Using step {candidate}, the newest intact checkpoint; moved the bad "
+                    f"one(s) to {self._corrupt_dir()}.",
+                    CorruptCheckpointWarning,
+                    stacklevel=2,
+                )
+            return restored
+        # Every checkpoint failing usually means the state's structure changed (another
+        # model config), not that all files rotted: keep them in place.
+        step0, err0 = failures[0]
+        raise CheckpointError(
+            f"none of the checkpoints {steps} in {self.directory} can be restored onto this "
+            f"state; the newest (step {step0}) failed with {type(err0).__name__}: "
+            f"{_first_line(err0)}. If the model config changed, train in a new workdir."
+        ) from err0
+
+    def _restore_step(self, abstract_state: Any, step: int) -> Restored:
+        out = self._manager.restore(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract_state), meta=ocp.args.JsonRestore()
+            ),
+        )
+        meta = out.meta
+        if not isinstance(meta, dict) or meta.get("step") != step:
+            raise CheckpointError(f"metadata of step {step} is missing or names another step")
+        if state_checksums(out.state) != meta.get("checksums"):
+            raise CheckpointError(f"the state of step {step} does not match its checksums")
+        return Restored(step=step, state=out.state, metadata=meta.get("metadata", {}))
+
+    def _corrupt_dir(self) -> Path:
+        return self.directory.with_name(self.directory.name + "_corrupt")
+
+    def _move_aside(self, steps: list[int]) -> None:
+        self.wait()
+        if jax.process_index() == 0:
+            for step in steps:
+                src = self.directory / str(step)
+                if not src.exists():
+                    continue
+                dest = self._corrupt_dir() / str(step)
+                n = 1
+                while dest.exists():
+                    dest = self._corrupt_dir() / f"{step}.{n}"
+                    n += 1
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.move(src, dest)
+        self._manager.reload()
+
+    def wait(self) -> None:
+        """Block until pending asynchronous saves are on disk."""
+        self._manager.wait_until_finished()
+
+    def close(self) -> None:
+        """Finish pending saves and release the manager."""
+        self._manager.wait_until_finished()
+        self._manager.close()
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0][:300] if text else repr(err)

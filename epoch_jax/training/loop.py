@@ -1,0 +1,415 @@
+"""The generic training loop shared by the flow, LiftNet and RegNet (`fit`).
+
+A `Task` (training/task.py) says what a model is; `fit` does the rest: the run's workdir,
+batching (`data.batching.EpochIterator`), compiling the step once, metric logging, periodic
+evaluation and checkpoints, automatic resume, the NaN guard, progress and the loss curves.
+
+Resume order: `WORKDIR/config.json` must name the same model; the state is built fresh from
+`config.seed` (same init key, same data-dependent init), then the newest intact checkpoint in
+`WORKDIR/checkpoints/` replaces it; training continues at the checkpoint's step with the batch
+the uninterrupted run would have used there (the iterator is a pure function of the seed and
+the step) and the same run key, so on a deterministic backend a resumed run is bitwise equal
+to an uninterrupted one. metrics.jsonl records written after that checkpoint are dropped.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from absl import logging
+from tqdm.auto import tqdm
+
+from epoch_jax.data.batching import EpochIterator
+from epoch_jax.training import metrics_log, precision
+from epoch_jax.training.checkpoints import CHECKPOINT_DIR, Checkpointer, abstract_like
+from epoch_jax.training.task import Task
+
+CONFIG_FILE = "config.json"
+# config.train fields every model config must define (all ints; see `fit`).
+TRAIN_FIELDS = ("steps", "batch_size", "log_every", "eval_every", "ckpt_every")
+DEFAULT_KEEP_CHECKPOINTS = 3  # config.train.keep_checkpoints, when a config does not set it
+# Batches copied to the device ahead of the step that uses them (overlaps H2D with compute).
+_PREFETCH = 2
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A training metric became NaN or infinite; the message says how to resume."""
+
+
+def fit(
+    task: Task,
+    config: ml_collections.ConfigDict,
+    workdir: str | os.PathLike,
+    *,
+    progress: bool | None = None,
+) -> Any:
+    """Train `task` for `config.train.steps` steps in `workdir`; return the final state.
+
+    Reads `config.seed`, `config.dtype` and `config.train.{steps, batch_size, log_every,
+    eval_every, ckpt_every}` (+ optional `keep_checkpoints`, default 3). Logs, evaluates and
+    checkpoints at those periods and at the last step; `eval_every=0` / `ckpt_every=0` mean
+    "only at the last step". A run that is already at `steps` trains and evaluates nothing
+    (its records exist) but still runs `task.finalize`. Writes `WORKDIR/config.json`,
+    `metrics.jsonl`, `checkpoints/`, `loss_curves.png` and whatever `task.finalize` writes.
+
+    Args:
+      progress: show a tqdm bar; None means "when stderr is a terminal" (process 0 only).
+
+    Raises:
+      ValueError: the workdir holds a run of another model, or a config field is invalid.
+      NonFiniteLossError: a training metric was NaN/Inf (nothing from that step on is saved).
+    """
+    hp = _train_settings(config)
+    dtype = precision.compute_dtype(config.dtype)
+    if jax.process_count() > 1:
+        # Each process would get its own slice of the batch, which the step would need as a
+        # global array (jax.make_array_from_process_local_data); not built yet.
+        raise NotImplementedError("training.loop.fit runs in a single process")
+    workdir = Path(workdir)
+    is_main = jax.process_index() == 0
+    if is_main:
+        workdir.mkdir(parents=True, exist_ok=True)
+        write_run_config(workdir, task.name, config)
+    logging.info("training %s in %s (compute dtype %s)", task.name, workdir, dtype.name)
+
+    train, val = task.load_data(config)
+    init_key, step_key = jax.random.split(jax.random.key(config.seed))
+    state = _own_copy(task.init_state(config, init_key, train))
+
+    with Checkpointer(workdir / CHECKPOINT_DIR, max_to_keep=hp["keep_checkpoints"]) as ckpt:
+        if ckpt.latest_step() is not None:
+            restored = ckpt.restore(abstract_like(state))
+            saved_model = restored.metadata.get("model", task.name)
+            if saved_model != task.name:
+                raise ValueError(
+                    f"{ckpt.directory} holds checkpoints of model {saved_model!r}, not "
+                    f"{task.name!r}: train in another workdir"
+                )
+            state = restored.state
+            logging.info("resuming from step %d (%s)", restored.step, ckpt.directory)
+        start = int(state.step)
+        writer = metrics_log.MetricsWriter(workdir / metrics_log.METRICS_FILE, enabled=is_main)
+        dropped = writer.truncate_after(start)
+        if dropped:
+            logging.info("dropped %d metric records newer than step %d", dropped, start)
+
+        iterator = EpochIterator(train, hp["batch_size"], seed=config.seed)
+        run = _Run(task, config, hp, ckpt, writer, val, iterator.steps_per_epoch)
+        show = (sys.stderr.isatty() if progress is None else progress) and is_main
+        bar = tqdm(total=hp["steps"], initial=start, disable=not show, desc=task.name, unit="step")
+        try:
+            state = run.train(state, iterator, start, step_key, bar)
+        finally:
+            bar.close()
+        final_step = int(state.step)
+
+    task.finalize(state, str(workdir), config, train, val)
+    if is_main:
+        records = metrics_log.read_metrics(workdir / metrics_log.METRICS_FILE)
+        metrics_log.plot_loss_curves(records, workdir / metrics_log.LOSS_CURVES_FILE)
+    logging.info("finished %s at step %d", task.name, final_step)
+    return state
+
+
+class _Run:
+    """The mutable bookkeeping of one `fit` call (metric window, timing)."""
+
+    def __init__(self, task, config, hp, ckpt, writer, val, steps_per_epoch):
+        self.task, self.config, self.hp = task, config, hp
+        self.ckpt, self.writer, self.val = ckpt, writer, val
+        self.steps_per_epoch = steps_per_epoch
+        self.pending: list[tuple[int, dict]] = []  # (step, device metrics) not yet checked
+        self.sums: dict[str, float] = {}
+        self.count = 0
+        self.train_time = 0.0  # seconds of stepping in the current window (no eval/ckpt)
+
+    def train(self, state, iterator, start, key, bar):
+        steps = self.hp["steps"]
+        if start >= steps:
+            logging.info(
+                "already at step %d (config.train.steps=%d): nothing to train", start, steps
+            )
+            return state
+        batches = _prefetch(iterator.iterate_from(start), _PREFETCH)
+        first = _next_batch(batches, start, iterator)
+        t0 = time.perf_counter()
+        step_fn = _compile_step(self.task, state, first, key)
+        logging.info(
+            "compiled the %s train step in %.1f s", self.task.name, time.perf_counter() - t0
+        )
+        mark = time.perf_counter()
+        batch = first
+        for done in range(start + 1, steps + 1):
+            if batch is None:
+                batch = _next_batch(batches, done - 1, iterator)
+            state, metrics = step_fn(state, batch, key)
+            batch = None
+            self.pending.append((done, metrics))
+            bar.update(1)
+            last = done == steps
+            at_log = last or done % self.hp["log_every"] == 0
+            at_eval = last or (self.hp["eval_every"] > 0 and done % self.hp["eval_every"] == 0)
+            at_ckpt = last or (self.hp["ckpt_every"] > 0 and done % self.hp["ckpt_every"] == 0)
+            if not (at_log or at_ckpt or at_eval):
+                continue
+            self._check_pending()  # the one host sync: every metric since the last boundary
+            self.train_time += time.perf_counter() - mark
+            if at_log:
+                record = self._write_train_record(done)
+                bar.set_postfix(loss=f"{record['loss']:.4g}", refresh=False)
+            # Evaluate before saving: a checkpoint of step s then implies that every record up
+            # to s is in metrics.jsonl (a crash in the eval resumes from an earlier one).
+            if at_eval and self.val is not None:
+                self.evaluate(state, done)
+            if at_ckpt:
+                self.save(state, done)
+            mark = time.perf_counter()
+        return state
+
+    def _check_pending(self) -> None:
+        host = jax.device_get([m for _, m in self.pending])
+        for (step, _), values in zip(self.pending, host):
+            values = {k: float(np.asarray(v)) for k, v in values.items()}
+            bad = [k for k, v in values.items() if not math.isfinite(v)]
+            if bad:
+                self.pending.clear()
+                raise NonFiniteLossError(self._nonfinite_message(step, values, bad))
+            for k, v in values.items():
+                self.sums[k] = self.sums.get(k, 0.0) + v
+            self.count += 1
+        self.pending.clear()
+
+    def _nonfinite_message(self, step, values, bad) -> str:
+        self.ckpt.wait()
+        last = self.ckpt.latest_step()
+        terms = ", ".join(f"{k}={v:.6g}" for k, v in values.items())
+        if last is None:
+            where = "No checkpoint was saved before it, so a rerun starts from scratch."
+        else:
+            where = (
+                f"The last good checkpoint is step {last} in {self.ckpt.directory}; rerunning "
+                "the same command resumes from it."
+            )
+        return (
+            f"non-finite {bad} at step {step} (the update from step {step - 1}): {terms}. "
+            f"Training stopped; nothing from step {step} on was saved. {where} The run is "
+            "deterministic, so change something first (e.g. a lower learning rate or a "
+            "smaller loss weight via --config.<field>=<value>) or inspect the data."
+        )
+
+    def _write_train_record(self, step: int) -> dict:
+        n = max(self.count, 1)
+        record = {"step": step, "split": "train"}
+        record.update({k: v / n for k, v in self.sums.items()})
+        dt = max(self.train_time, 1e-9)
+        record.update(
+            wall_time=time.time(),
+            steps_per_s=self.count / dt,
+            samples_per_s=self.count * self.hp["batch_size"] / dt,
+        )
+        self.writer.write(record)
+        logging.info(
+            "step %d: %s (%.1f samples/s)",
+            step,
+            _terms(record),
+            record["samples_per_s"],
+        )
+        self.sums, self.count, self.train_time = {}, 0, 0.0
+        return record
+
+    def save(self, state, step: int) -> None:
+        meta = {
+            "model": self.task.name,
+            "step": step,
+            "epoch": step / self.steps_per_epoch,
+            "wall_time": time.time(),
+        }
+        self.ckpt.save(step, state, metadata=meta)
+
+    def evaluate(self, state, step: int) -> None:
+        results = self.task.evaluate(state, self.val, self.config)
+        if not isinstance(results, dict):
+            raise TypeError(
+                f"{type(self.task).__name__}.evaluate must return a dict of floats, received "
+                f"{type(results).__name__}"
+            )
+        clash = sorted(set(results) & {"step", "split", "wall_time"})
+        if clash:
+            raise ValueError(f"evaluate() returned reserved metric names {clash}")
+        bad = [k for k, v in results.items() if isinstance(v, float) and not math.isfinite(v)]
+        if bad:
+            logging.warning("validation metrics %s are not finite at step %d", bad, step)
+        self.writer.write({"step": step, "split": "val", **results, "wall_time": time.time()})
+        logging.info("step %d val: %s", step, _terms(results))
+
+
+def _terms(record: dict) -> str:
+    skip = set(metrics_log.RECORD_KEYS)
+    return ", ".join(
+        f"{k}={v:.5g}" for k, v in record.items() if k not in skip and isinstance(v, float)
+    )
+
+
+def _compile_step(task: Task, state, batch, key):
+    """`task.train_step` compiled once (state donated), after checking it keeps the state's
+    structure, shapes and dtypes, and returns scalar metrics with a `loss`."""
+    jitted = jax.jit(task.train_step, donate_argnums=0)
+    compiled = jitted.lower(state, batch, key).compile()
+    out_state, out_metrics = compiled.out_info
+    _check_same_avals(task, state, out_state)
+    name = type(task).__name__
+    if not isinstance(out_metrics, dict) or "loss" not in out_metrics:
+        raise ValueError(f"{name}.train_step must return (state, metrics) with metrics['loss']")
+    clash = sorted(set(out_metrics) & set(metrics_log.RECORD_KEYS))
+    if clash:
+        raise ValueError(f"{name}.train_step returned reserved metric names {clash}")
+    shaped = {k: v.shape for k, v in out_metrics.items() if v.shape != ()}
+    if shaped:
+        raise ValueError(f"{name}.train_step metrics must be scalars, received shapes {shaped}")
+    # A Compiled object refuses (rather than silently recompiling) inputs whose shapes or
+    # dtypes differ from these, e.g. a batch of another size.
+    return compiled
+
+
+def _aval(x) -> tuple:
+    return (tuple(x.shape), jnp.dtype(x.dtype), bool(getattr(x, "weak_type", False)))
+
+
+def _check_same_avals(task, state, out_state) -> None:
+    name = type(task).__name__
+    if jax.tree.structure(state) != jax.tree.structure(out_state):
+        raise ValueError(
+            f"{name}.train_step returns a state with another pytree structure than it takes:\n"
+            f"  in:  {jax.tree.structure(state)}\n  out: {jax.tree.structure(out_state)}"
+        )
+    ins, _ = jax.tree_util.tree_flatten_with_path(state)
+    outs = jax.tree.leaves(out_state)
+    diffs = [
+        f"{jax.tree_util.keystr(path)}: {_aval(x)} -> {_aval(y)}"
+        for (path, x), y in zip(ins, outs)
+        if _aval(x) != _aval(y)
+    ]
+    if diffs:
+        raise ValueError(
+            f"{name}.train_step must keep every state leaf's (shape, dtype, weak_type), so "
+            "the loop compiles it once; it changes:\n  "
+            + "\n  ".join(diffs[:10])
+            + "\n(cast with jnp.asarray(value, dtype) to drop weak types)"
+        )
+
+
+def _own_copy(state):
+    """A copy of `state` whose leaves are strongly typed jax arrays that nothing else
+    references: the loop donates the state each step (a task's own reference to an array it
+    put in the state must stay valid), and a restored checkpoint has no weak types, so a
+    fresh state must not have them either (one compiled step for both)."""
+    if not hasattr(state, "step"):
+        raise TypeError(f"init_state must return a state with a .step, received {type(state)}")
+    return _copy_tree(state)
+
+
+@jax.jit
+def _copy_tree(tree):
+    # One jitted copy for the whole state (eagerly, each leaf shape would compile its own).
+    def copy(x):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            data = jnp.array(jax.random.key_data(x), copy=True)
+            return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
+        return jnp.array(x, dtype=x.dtype, copy=True)
+
+    return jax.tree.map(copy, tree)
+
+
+def _prefetch(batches: Iterator, size: int) -> Iterator:
+    """Yield `batches` after `jax.device_put`, `size` ahead of the consumer."""
+    queue = collections.deque()
+    for batch in batches:
+        queue.append(jax.device_put(batch))
+        if len(queue) >= size:
+            yield queue.popleft()
+    while queue:
+        yield queue.popleft()
+
+
+def _next_batch(batches: Iterator, step: int, iterator) -> Any:
+    try:
+        return next(batches)
+    except StopIteration:
+        raise RuntimeError(
+            f"the EpochIterator ({iterator.steps_per_epoch} steps per epoch) stopped before "
+            f"step {step}"
+        ) from None
+
+
+def _train_settings(config: ml_collections.ConfigDict) -> dict[str, int]:
+    for field in ("seed", "dtype", "train"):
+        if field not in config:
+            raise ValueError(f"the config has no field {field!r} (needed by training.loop.fit)")
+    hp = {}
+    for field in TRAIN_FIELDS:
+        if field not in config.train:
+            raise ValueError(f"the config has no field 'train.{field}' (an int)")
+        hp[field] = config.train[field]
+    hp["keep_checkpoints"] = config.train.get("keep_checkpoints", DEFAULT_KEEP_CHECKPOINTS)
+    minimum = {"steps": 1, "batch_size": 1, "log_every": 1, "keep_checkpoints": 1}
+    for field, value in hp.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum.get(field, 0):
+            raise ValueError(
+                f"config.train.{field} must be an int >= {minimum.get(field, 0)}, "
+                f"received {value!r}"
+            )
+    return hp
+
+
+def read_run_config(workdir: str | os.PathLike) -> dict | None:
+    """`{"model": name, "config": {...}}` from `WORKDIR/config.json`, or None if absent."""
+    path = Path(workdir) / CONFIG_FILE
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON ({err}); fix or delete it") from err
+
+
+def write_run_config(workdir: str | os.PathLike, model: str, config) -> None:
+    """Write the resolved config; refuse a workdir that holds a run of another model."""
+    workdir = Path(workdir)
+    new = json.loads(config.to_json_best_effort())
+    old = read_run_config(workdir)
+    if old is not None:
+        if old.get("model") != model:
+            raise ValueError(
+                f"{workdir} holds a run of model {old.get('model')!r} ({workdir / CONFIG_FILE}), "
+                f"not {model!r}: refusing to resume it. Pass another --workdir (or delete that "
+                "directory to start over)."
+            )
+        changed = _changed_fields(old.get("config", {}), new)
+        if changed:
+            logging.warning("config changed since the last run in %s: %s", workdir, changed)
+    tmp = workdir / (CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps({"model": model, "config": new}, indent=2, sort_keys=True) + "\n")
+    tmp.replace(workdir / CONFIG_FILE)
+
+
+def _changed_fields(old: dict, new: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _changed_fields(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} -> {b!r}")
+    return out

@@ -1,0 +1,116 @@
+"""train.py: --model picks the default --config, overrides and variants apply, typos fail; and
+one real command-line run (a subprocess) of the linear task from test_loop.py."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from absl import flags
+
+REPO = Path(__file__).resolve().parents[1]
+# ml_collections loads config files with the deprecated importlib load_module (not ours).
+pytestmark = pytest.mark.filterwarnings("ignore:the load_module:DeprecationWarning")
+
+# A config file like configs/<model>.py, with a variant ("short") selected by ':short'.
+_CONFIG = """
+import ml_collections
+
+
+def get_config(arg=None):
+    c = ml_collections.ConfigDict()
+    c.seed = 0
+    c.dtype = "auto"
+    c.lr = 0.05
+    c.train = ml_collections.ConfigDict(
+        dict(steps=6, batch_size=8, log_every=2, eval_every=0, ckpt_every=2)
+    )
+    if arg == "short":
+        c.train.steps = 2
+    return c
+"""
+
+
+@pytest.fixture(scope="module")
+def train_script():
+    spec = importlib.util.spec_from_file_location("train_script", REPO / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture
+def config_dir(tmp_path) -> Path:
+    (tmp_path / "flow.py").write_text(_CONFIG)  # stands in for configs/flow.py
+    return tmp_path
+
+
+def _parse(train_script, config_dir, *args):
+    return train_script.parse_flags(["train.py", *args], flags.FlagValues(), config_dir=config_dir)
+
+
+def test_default_config_comes_from_the_model(train_script, config_dir):
+    model, workdir, config = _parse(
+        train_script, config_dir, "--model=flow", "--config.train.steps=7", "--config.lr=0.5"
+    )
+    assert (model, workdir) == ("flow", None)
+    assert config.train.steps == 7 and config.lr == 0.5 and config.train.batch_size == 8
+
+
+def test_explicit_config_with_variant_and_overrides(train_script, config_dir):
+    model, workdir, config = _parse(
+        train_script,
+        config_dir,
+        "--model",
+        "test_loop:LinearTask",
+        f"--config={config_dir / 'flow.py'}:short",
+        "--workdir=/tmp/run",
+        "--config.train.batch_size=4",
+    )
+    assert (model, workdir) == ("test_loop:LinearTask", "/tmp/run")
+    assert config.train.steps == 2 and config.train.batch_size == 4
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--model=flow", "--config.train.stepz=7"], 'Did you mean "steps"'),
+        (["--model=flow", "--config.train.steps=seven"], "steps"),
+        (["--config.train.steps=7"], "--model is required"),
+        (["--model=test_loop:LinearTask"], "pass --config"),
+        (["--model=lifnet"], "unknown --model=lifnet: choose one of flow, liftnet, regnet"),
+        (["--model=liftnet"], "no default config"),
+    ],
+)
+def test_bad_flags_fail_clearly(train_script, config_dir, args, message):
+    with pytest.raises(flags.Error, match=message):
+        _parse(train_script, config_dir, *args)
+
+
+def test_command_line_run(config_dir, tmp_path):
+    workdir = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO / "tests"), str(REPO)]))
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "train.py"),
+            "--model=test_loop:LinearTask",
+            f"--config={config_dir / 'flow.py'}:short",
+            f"--workdir={workdir}",
+            "--config.train.steps=3",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    records = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if r["split"] == "train"] == [2, 3]
+    saved = json.loads((workdir / "config.json").read_text())
+    assert saved["model"] == "linear" and saved["config"]["train"]["steps"] == 3
+    assert (workdir / "checkpoints" / "3").is_dir()
