@@ -1,0 +1,253 @@
+"""Lifting data for training and evaluation: 3D poses -> 2D through a camera rig.
+
+`make_lifting_data(config_data, split)` is the one entry point. It dispatches on
+`config_data.name`:
+- "synthetic" (the default, no file needed): `synthetic.sample_poses` with `num_train` /
+  `num_val` poses and a different seed per split, rendered through random cameras looking at
+  the pelvis (`rig="random"`, the default for synthetic) or the four Human3.6M cameras.
+- "mocap": `mocap.load_npz(path, split)`, the placement protocol
+  (`render.place_sequences`), rendered through the Human3.6M rig (`rig="h36m"`, the default
+  for mocap) or random cameras.
+- "h36m", "mpi_inf_3dhp", "3dpw": the dataset loaders `epoch_jax.data.h36m`,
+  `.mpi_inf_3dhp`, `.pw3d` (`load(config_data, split) -> dict` with the keys below), imported
+  only when named.
+
+The result is a dict of host numpy arrays with a common leading dimension M, ready for
+`batching.EpochIterator`:
+    x2d (M, 17, 2) px, y3d (M, 17, 3) world mm, cam: Camera (M,), image_size (M, 2),
+    frame (M,) index of the 3D pose, camera_index (M,) index of the rig camera,
+    seq_index (M,) sequence of the frame (mocap; the pose index for synthetic data).
+Pose-camera pairs that cannot be rendered are dropped and reported (logged as a warning, and
+returned with `return_report=True`).
+
+`split` is a role ("train", "val", ...); `config_data.split[role]` names the dataset's split
+for it (e.g. the mocap npz's "train" / "val"), the role itself when absent.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import zlib
+from collections.abc import Mapping
+from typing import Any
+
+import ml_collections
+import numpy as np
+
+from epoch_jax.camera import Camera
+from epoch_jax.data import cameras, mocap, render, synthetic
+
+log = logging.getLogger(__name__)
+
+DATASETS: tuple[str, ...] = ("synthetic", "mocap", "h36m", "mpi_inf_3dhp", "3dpw")
+# Modules of the real-dataset loaders, imported lazily by name.
+_LOADER_MODULES = {
+    "h36m": "epoch_jax.data.h36m",
+    "mpi_inf_3dhp": "epoch_jax.data.mpi_inf_3dhp",
+    "3dpw": "epoch_jax.data.pw3d",
+}
+# Seed offsets that keep the splits' synthetic poses and cameras independent.
+_SPLIT_IDS = {"train": 0, "val": 1, "test": 2}
+
+
+def default_data_config() -> ml_collections.ConfigDict:
+    """Every data field a model config includes as `config.data`."""
+    cfg = ml_collections.ConfigDict()
+    cfg.name = "synthetic"  # one of DATASETS
+    cfg.path = ""  # dataset file / folder (mocap npz, dataset roots)
+    # Dataset split name used for each role.
+    cfg.split = ml_collections.ConfigDict({"train": "train", "val": "val", "test": "test"})
+    cfg.val_split = "val"  # the role used for validation during training ("" or None: none)
+    cfg.rig = "auto"  # "h36m", "random", or "auto": random for synthetic, h36m for mocap
+    cfg.rig_subject = "S1"  # whose H36M extrinsics (the reference baseline: S1)
+    cfg.placement = "range"  # mocap placement: "range", "mean", "none" (render.place_sequences)
+    cfg.placement_centre_xy = (0.0, 0.0)  # world mm (the H36M world origin)
+    cfg.margin_px = 0.0  # a joint this far outside the image still counts as inside
+    cfg.num_train = 100_000  # synthetic poses per split
+    cfg.num_val = 10_000
+    cfg.num_test = 10_000
+    cfg.seed = 0
+    cfg.cameras_per_pose = 1  # random rig: cameras drawn per pose
+    # Ranges of the random cameras (not `cameras`: the H36M / 3DHP loaders read that field
+    # as the list of camera indices to load).
+    cfg.random_cameras = cameras.default_random_camera_config()
+    cfg.camera_noise = cameras.default_camera_noise_config()  # "estimated cameras"
+    cfg.nan_policy = "error"  # frames with NaN coordinates: "error" or "drop" (counted)
+    cfg.synthetic = ml_collections.ConfigDict(
+        {
+            "height_mean_mm": synthetic.HEIGHT_MEAN_MM,
+            "height_std_mm": synthetic.HEIGHT_STD_MM,
+            "proportion_jitter": 1.0,
+            "mode_weights": synthetic.DEFAULT_MODE_WEIGHTS,
+        }
+    )
+    return cfg
+
+
+def _get(cfg: Any, name: str, default=None):
+    if isinstance(cfg, Mapping | ml_collections.ConfigDict):
+        return cfg.get(name, default)
+    return getattr(cfg, name, default)
+
+
+def resolve_config(config_data) -> dict:
+    """`default_data_config()` as a plain dict, overridden by the fields `config_data` has.
+
+    Model configs may carry only the fields they change (e.g. `name` and `val_split`);
+    nested groups (`split`, `random_cameras`, `camera_noise`, `synthetic`) merge key by key.
+    """
+    resolved = default_data_config().to_dict()
+    for key in list(resolved) + [k for k in _keys(config_data) if k not in resolved]:
+        value = _get(config_data, key)
+        if value is None:
+            continue
+        if isinstance(resolved.get(key), dict) and _is_mapping(value):
+            resolved[key] = {**resolved[key], **{k: _get(value, k) for k in _keys(value)}}
+        else:
+            resolved[key] = (
+                value.to_dict() if isinstance(value, ml_collections.ConfigDict) else value
+            )
+    return resolved
+
+
+def _is_mapping(value) -> bool:
+    return isinstance(value, Mapping | ml_collections.ConfigDict)
+
+
+def _keys(cfg) -> list[str]:
+    if cfg is None:
+        return []
+    if isinstance(cfg, ml_collections.ConfigDict | Mapping):
+        return list(cfg.keys())
+    return [k for k in vars(cfg) if not k.startswith("_")]
+
+
+def dataset_split(config_data, split: str) -> str:
+    """The dataset's split name for a role: `config_data.split[role]`, the role itself when
+    unset or empty; a plain string `config_data.split` names one split for every role."""
+    names = _get(config_data, "split")
+    if isinstance(names, str):
+        return names
+    mapped = _get(names, split) if names is not None else None
+    return split if mapped in (None, "") else mapped
+
+
+def _split_id(split: str) -> int:
+    if split in _SPLIT_IDS:
+        return _SPLIT_IDS[split]
+    # Other roles get a stable id from their name (not Python's salted hash).
+    return 3 + zlib.crc32(split.encode()) % 997
+
+
+def _render_through(poses: np.ndarray, cfg: dict, rig: str, rng: np.random.Generator) -> dict:
+    if rig == "h36m":
+        return render.render(
+            poses,
+            cameras.h36m_rig(cfg["rig_subject"]),
+            image_size=cameras.H36M_IMAGE_SIZE,
+            pairing="rig",
+            margin_px=float(cfg["margin_px"]),
+        )
+    if rig != "random":
+        raise ValueError(f"config.data.rig: expected 'h36m', 'random' or 'auto', got {rig!r}")
+    k = int(cfg["cameras_per_pose"])
+    if k < 1:
+        raise ValueError(f"config.data.cameras_per_pose: expected >= 1, got {k}")
+    repeated = np.repeat(poses, k, axis=0)
+    # NaN pelvis frames are dropped by `render`; any finite target will do for them.
+    pelvis = np.nan_to_num(repeated[:, 0].astype(np.float64))
+    cam = cameras.random_cameras(rng, repeated.shape[0], cfg["random_cameras"], target=pelvis)
+    out = render.render(
+        repeated,
+        cam,
+        image_size=np.asarray(cfg["random_cameras"]["image_size"], np.float32),
+        pairing="paired",
+        margin_px=float(cfg["margin_px"]),
+    )
+    # `frame` indexes the original poses; `camera_index` numbers the cameras drawn per pose.
+    out["camera_index"] = out["frame"] % k
+    out["frame"] = out["frame"] // k
+    return out
+
+
+def _log_drops(name: str, split: str, drops: Mapping[str, int] | None) -> None:
+    if not drops:
+        return
+    lost = {k: v for k, v in drops.items() if k not in ("total", "kept") and v}
+    if lost:
+        log.warning(
+            "%s/%s: dropped %d of %d pose-camera pairs (%s)",
+            name,
+            split,
+            drops.get("total", 0) - drops.get("kept", 0),
+            drops.get("total", 0),
+            ", ".join(f"{k}: {v}" for k, v in lost.items()),
+        )
+
+
+def make_lifting_data(config_data, split: str, *, return_report: bool = False):
+    """Host numpy lifting data for one split (see the module docstring for the keys).
+
+    Args:
+      config_data: `config.data`: a ConfigDict or mapping with any subset of the fields of
+        `default_data_config()` (missing ones take their defaults).
+      split: the role, e.g. "train" or "val".
+      return_report: also return {"dataset", "split", "num_poses", "drops"}: the pairs
+        dropped by reason (they are also logged as a warning).
+    Returns:
+      data, or (data, report).
+    """
+    cfg = resolve_config(config_data)
+    name = cfg["name"]
+    if name not in DATASETS:
+        raise ValueError(f"config.data.name: expected one of {DATASETS}, got {name!r}")
+    seed = int(cfg["seed"])
+    sid = _split_id(split)
+    if name in _LOADER_MODULES:
+        module = importlib.import_module(_LOADER_MODULES[name])
+        data = dict(module.load(config_data, split))
+        # Reports are not per-frame arrays: keep them out of the batched pytree.
+        drops = data.pop("drops", None) or data.pop("report", None)
+        data.pop("report", None)
+        num_poses = int(np.shape(data["x2d"])[0]) if "x2d" in data else 0
+    elif name == "synthetic":
+        key = f"num_{split}"
+        if cfg.get(key) is None:
+            raise ValueError(f"config.data.{key}: no synthetic pose count for split {split!r}")
+        syn = cfg["synthetic"]
+        poses = synthetic.sample_poses(
+            seed * 1000 + sid,
+            int(cfg[key]),
+            height_mean_mm=float(syn["height_mean_mm"]),
+            height_std_mm=float(syn["height_std_mm"]),
+            proportion_jitter=float(syn["proportion_jitter"]),
+            mode_weights=tuple(syn["mode_weights"]),
+        )
+        rig = "random" if cfg["rig"] == "auto" else cfg["rig"]
+        data = _render_through(poses, cfg, rig, np.random.default_rng([seed, sid, 1]))
+        data["seq_index"] = data["frame"].copy()
+        drops = data.pop("drops")
+        num_poses = poses.shape[0]
+    else:  # mocap
+        mo = mocap.load_npz(cfg["path"], dataset_split(cfg, split), nan_policy=cfg["nan_policy"])
+        poses = render.place_sequences(
+            mo.poses,
+            mo.seq_index,
+            centre_xy=tuple(cfg["placement_centre_xy"]),
+            mode=cfg["placement"],
+        )
+        rig = "h36m" if cfg["rig"] == "auto" else cfg["rig"]
+        data = _render_through(poses, cfg, rig, np.random.default_rng([seed, sid, 1]))
+        data["seq_index"] = mo.seq_index[data["frame"]]
+        drops = {**data.pop("drops"), "nan_frames_at_load": int(mo.dropped.get("nan", 0))}
+        num_poses = mo.num_frames
+    noise = cfg["camera_noise"]
+    if any(float(noise.get(k) or 0.0) for k in cameras.default_camera_noise_config().keys()):
+        rng = np.random.default_rng([seed, sid, 2])
+        data["cam"] = cameras.perturb_cameras(rng, data["cam"], noise)
+    if not isinstance(data.get("cam"), Camera):
+        raise TypeError(f"{name} loader: expected data['cam'] to be a Camera")
+    _log_drops(name, split, drops)
+    report = {"dataset": name, "split": split, "num_poses": num_poses, "drops": drops}
+    return (data, report) if return_report else data
