@@ -109,8 +109,14 @@ class Camera:
         return -jnp.einsum("...ji,...j->...i", self.R, self.t)
 
     def __getitem__(self, index) -> Camera:
-        """Index the batch dimensions of every field, e.g. `cam[2]` or `cam[:, None]`."""
-        return jax.tree.map(lambda a: a[index], self)
+        """Index the batch dimensions of every field, e.g. `cam[2]` or `cam[:, None]`.
+
+        Fields are broadcast to the common batch shape first, so a camera built from shared
+        intrinsics and per-sample extrinsics indexes consistently. (`jax.vmap` over a camera
+        maps every field's leading axis: broadcast with `broadcast_to(batch_shape)` first.)
+        """
+        full = self.broadcast_to(self.batch_shape)
+        return jax.tree.map(lambda a: a[index], full)
 
     def broadcast_to(self, batch_shape) -> Camera:
         """Broadcast every field to the given batch shape."""

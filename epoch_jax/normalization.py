@@ -26,7 +26,11 @@ def root_head_distance(x2d: jax.Array) -> jax.Array:
 def pose_scale(x2d: jax.Array) -> jax.Array:
     """(..., J, 2) -> (...) mean distance of the joints to the root joint."""
     centred = x2d - x2d[..., skeleton.ROOT : skeleton.ROOT + 1, :]
-    return jnp.mean(jnp.linalg.norm(centred, axis=-1), axis=-1)
+    # The root's own offset is exactly 0, where the gradient of a plain norm is NaN.
+    sq = jnp.sum(centred * centred, axis=-1)
+    nonzero = sq > 0
+    norms = jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
+    return jnp.mean(norms, axis=-1)
 
 
 def normalize_2d(x2d: jax.Array, scale: jax.Array | float | None = None) -> jax.Array:
@@ -47,6 +51,13 @@ def normalize_2d(x2d: jax.Array, scale: jax.Array | float | None = None) -> jax.
     if scale is None:
         scale = pose_scale(x2d)
     scale = jnp.asarray(scale)
+    try:
+        jnp.broadcast_shapes(scale.shape, x2d.shape[:-2])
+    except ValueError:
+        raise ValueError(
+            f"scale: expected a scalar or shape broadcastable to {tuple(x2d.shape[:-2])}, "
+            f"got {tuple(scale.shape)}"
+        ) from None
     return centred / (scale[..., None, None] + _EPS)
 
 

@@ -56,8 +56,9 @@ LIMBS: tuple[tuple[int, int, int], ...] = ((1, 2, 3), (4, 5, 6), (11, 12, 13), (
 # the knees use the mirrored inequality. +1: penalise P - D > 0; -1: penalise D - P > 0.
 LIMB_FOLD_SIGN: tuple[float, ...] = (-1.0, -1.0, 1.0, 1.0)
 
-# Joints spanning the plane whose normal N = A x B points forward (paper, limbs loss):
-# B = right hip -> left hip ("hips"), A = pelvis -> thorax ("spine"); N = B x A is forward
+# Joints spanning the hips-spine plane of the limbs loss. The paper writes its normal as
+# N = A x B; with B = right hip -> left hip ("hips") and A = pelvis -> thorax ("spine") it is
+# N = B x A that points forward
 # for a right-handed world (see tests/test_skeleton.py).
 HIPS: tuple[int, int] = (1, 4)  # (RHip, LHip)
 SPINE_AXIS: tuple[int, int] = (ROOT, THORAX)
