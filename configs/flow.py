@@ -1,0 +1,85 @@
+"""Config of the Glow 2D-pose prior (`python train.py --model=flow`).
+
+The flow is trained offline on normalised 2D poses rendered from `config.data` and then frozen
+inside the LiftNet and RegNet losses (they load `<workdir>/flow_prior.npz`).
+
+`get_config(arg)`: `arg` is an optional preset, ``"tiny"`` (a seconds-long smoke run) or
+None (the default run).
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from epoch_jax import flows
+from epoch_jax.data import pipeline
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+    config = ml_collections.ConfigDict()
+    config.model = "flow"
+    config.seed = 0
+    config.dtype = "float32"  # the flow always computes in fp32 (flows.py); kept for the loop
+
+    # Training poses: `epoch_jax.data.pipeline.make_lifting_data(config.data, split)`; the
+    # flow only reads their 2D poses ("x2d", pixels). Default: the embedded synthetic poses
+    # through random cameras. E.g. `--config.data.name=mocap --config.data.path=<npz>
+    # --config.data.rig=random --config.data.cameras_per_pose=8` for mocap data.
+    config.data = pipeline.default_data_config()
+    config.data.name = "synthetic"
+    config.data.val_split = "val"  # "" or None: no validation set
+
+    config.flow = ml_collections.ConfigDict()
+    config.flow.dim = flows.DEFAULT_DIM  # 34 = 17 joints x (u, v)
+    config.flow.num_steps = flows.DEFAULT_NUM_STEPS  # K = 8, as ElePose's flow
+    config.flow.hidden = flows.DEFAULT_HIDDEN  # 512, Glow's coupling width
+    # Std of the Gaussian noise added to the normalised flow inputs while training (and for
+    # the ActNorm init). Normalised poses lie on a 31-dimensional set in R^34 (root at 0, unit
+    # mean root-to-joint distance) where a density is unbounded; the noise makes the
+    # likelihood well-posed. Units: the mean root-to-joint distance, so 0.01 is ~1 px for a
+    # person ~300 px tall, below 2D detector error.
+    config.flow.noise_std = 0.01
+    config.flow.init_batch = 4096  # poses for the data-dependent ActNorm init
+
+    # Adam with decoupled weight decay, as the PyTorch reference (AdamW, weight decay 1e-5).
+    # Peak lr 1e-3 with a warmup and a cosine decay. ElePose trains its flow at 1e-4; on the
+    # CMU dev data (benchmarks/flow.py --train-cmu --steps 600) 1e-3 reached a val NLL of
+    # -53.2 nats against -39.5 for 1e-4, with no instability.
+    config.optim = ml_collections.ConfigDict()
+    config.optim.lr = 1e-3
+    config.optim.warmup_steps = 500
+    config.optim.end_lr_factor = 0.01  # cosine decay to lr * this at the last step
+    config.optim.weight_decay = 1e-5
+    config.optim.grad_clip = 10.0  # global-norm clip: guards against rare outlier batches
+
+    config.train = ml_collections.ConfigDict()
+    config.train.steps = 20_000
+    config.train.batch_size = 256
+    config.train.log_every = 100
+    config.train.eval_every = 1000
+    config.train.ckpt_every = 5000
+    config.train.eval_batch_size = 4096
+
+    # The NF loss scaling stored with the prior (flows.nf_nll_range): quantiles of -log p on
+    # the (clean) training poses.
+    config.prior = ml_collections.ConfigDict()
+    config.prior.low_quantile = flows.LOW_QUANTILE
+    config.prior.high_quantile = flows.HIGH_QUANTILE
+    config.prior.num_samples_png = 12  # sampled and real poses in flow_samples.png
+
+    if arg == "tiny":
+        config.data.num_train = 2048
+        config.data.num_val = 256
+        config.flow.num_steps = 2
+        config.flow.hidden = 32
+        config.flow.init_batch = 256
+        config.optim.warmup_steps = 5
+        config.train.steps = 20
+        config.train.batch_size = 32
+        config.train.log_every = 5
+        config.train.eval_every = 10
+        config.train.ckpt_every = 10
+        config.train.eval_batch_size = 256
+    elif arg not in (None, ""):
+        raise ValueError(f"configs/flow.py: unknown preset {arg!r}; expected None or 'tiny'")
+    return config

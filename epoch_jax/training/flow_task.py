@@ -1,0 +1,243 @@
+"""Training the Glow 2D-pose prior: the `Task` of `python train.py --model=flow`.
+
+The flow (`epoch_jax.flows`) is fit by maximum likelihood to normalised 2D poses
+(`flows.pose_inputs`, 34 values) rendered from `config.data`. `finalize` writes the frozen
+prior that LiftNet and RegNet load, `<workdir>/flow_prior.npz` (`flows.save_prior`; the
+parameters with the NF-loss scaling (low, span) estimated on the training poses), and
+`<workdir>/flow_samples.png` (sampled next to real 2D poses).
+
+Training noise: normalised poses have their root at exactly (0, 0) and a fixed mean
+root-to-joint distance, so their 34 values lie on a 31-dimensional set in R^34 on which the
+likelihood is unbounded (the flow could shrink those directions forever). Each step adds
+Gaussian noise of std `config.flow.noise_std` to the flow inputs (and so does the ActNorm
+init), which makes the maximum-likelihood problem well-posed. `evaluate` reports the NLL of
+the clean poses (how the prior is used) and of noisy ones (the held-out likelihood of the
+training objective, comparable with the train loss).
+
+State: `training.state.TrainState` with `params` = the trainable flow parameters and
+`extra = {"perms": the fixed LU permutations (int32), "noise_std": float32 scalar}`;
+`FlowTask.flow_params(state)` gives the full `flows` parameter pytree.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+
+from epoch_jax import flows, skeleton
+from epoch_jax.training.state import TrainState
+
+SAMPLES_PNG = "flow_samples.png"
+SUMMARY_JSON = "flow_prior.json"
+
+_log = logging.getLogger(__name__)
+
+
+def make_optimizer(config: ml_collections.ConfigDict) -> optax.GradientTransformation:
+    """Global-norm clipping, then AdamW with a linear warmup and a cosine decay."""
+    o = config.optim
+    steps = int(config.train.steps)
+    warmup = min(int(o.warmup_steps), max(steps - 1, 0))
+    schedule = optax.warmup_cosine_decay_schedule(
+        init_value=0.0,
+        peak_value=float(o.lr),
+        warmup_steps=warmup,
+        decay_steps=max(steps, warmup + 1),
+        end_value=float(o.lr) * float(o.end_lr_factor),
+    )
+    return optax.chain(
+        optax.clip_by_global_norm(float(o.grad_clip)),
+        optax.adamw(schedule, weight_decay=float(o.weight_decay)),
+    )
+
+
+def _poses_2d(data: Any, split: str) -> dict[str, np.ndarray]:
+    """Keep the 2D poses of a lifting dataset: {"x2d": (N, 17, 2) float32}."""
+    if not isinstance(data, dict) or "x2d" not in data:
+        raise ValueError(f"data[{split!r}]: expected a dict with an 'x2d' entry")
+    x2d = np.asarray(data["x2d"], np.float32)
+    if x2d.ndim != 3 or x2d.shape[1:] != (skeleton.NUM_JOINTS, 2):
+        raise ValueError(
+            f"data[{split!r}]['x2d']: expected shape (N, {skeleton.NUM_JOINTS}, 2), got {x2d.shape}"
+        )
+    if x2d.shape[0] == 0:
+        raise ValueError(f"data[{split!r}]['x2d']: no poses")
+    bad = ~np.isfinite(x2d).all(axis=(1, 2))
+    if bad.any():
+        raise ValueError(f"data[{split!r}]['x2d']: {int(bad.sum())} poses with NaN/inf")
+    return {"x2d": x2d}
+
+
+def _nll_pair(params, x2d, noise_std, key, index):
+    """Per-pose -log p of clean and of noisy (training-noise) flow inputs. Pose `index[i]`
+    gets the noise of `fold_in(key, index[i])`, so the result does not depend on chunking."""
+    x = flows.pose_inputs(x2d)
+    eps = jax.vmap(lambda i: jax.random.normal(jax.random.fold_in(key, i), x.shape[-1:]))(index)
+    noisy = x + noise_std * eps.astype(x.dtype)
+    return -flows.log_prob(params, x), -flows.log_prob(params, noisy)
+
+
+class FlowTask:
+    """The flow prior as a `training.task.Task`."""
+
+    name = "flow"
+
+    def __init__(self):
+        self._nll_pair = jax.jit(_nll_pair)
+        self._sample = jax.jit(flows.sample, static_argnums=2)
+
+    # ------------------------------------------------------------------ data
+    def load_data(self, config: ml_collections.ConfigDict):
+        """(train, val) 2D poses `{"x2d": (N, 17, 2) px}` from the lifting data pipeline."""
+        from epoch_jax.data import pipeline  # imported on use: train.py imports tasks lazily
+
+        train = _poses_2d(pipeline.make_lifting_data(config.data, "train"), "train")
+        val_split = config.data.get("val_split", "val")
+        val = None
+        if val_split:
+            val = _poses_2d(pipeline.make_lifting_data(config.data, val_split), val_split)
+        return train, val
+
+    # ------------------------------------------------------------------ state
+    @staticmethod
+    def flow_params(state: TrainState) -> flows.Params:
+        """The full `flows` parameter pytree of a state (trainable + fixed permutations)."""
+        return flows.merge_trainable(state.params, state.extra["perms"])
+
+    def init_state(
+        self, config: ml_collections.ConfigDict, key: jax.Array, train: dict
+    ) -> TrainState:
+        """Fresh flow, ActNorm initialised on up to `config.flow.init_batch` noisy train poses."""
+        fc = config.flow
+        k_init, k_pick, k_noise = jax.random.split(key, 3)
+        params = flows.init(k_init, int(fc.dim), int(fc.num_steps), int(fc.hidden))
+        x2d = np.asarray(train["x2d"])
+        n = min(int(fc.init_batch), x2d.shape[0])
+        if n < 2:
+            raise ValueError(f"train['x2d']: ActNorm init needs >= 2 poses, got {x2d.shape[0]}")
+        pick = np.asarray(jax.random.permutation(k_pick, x2d.shape[0]))[:n]
+        x = flows.pose_inputs(x2d[pick])
+        x = x + float(fc.noise_std) * jax.random.normal(k_noise, x.shape, x.dtype)
+        params = flows.data_init(params, x)
+        trainable, perms = flows.split_trainable(params)
+        return TrainState.create(
+            apply_fn=None,
+            params=trainable,
+            tx=make_optimizer(config),
+            extra={"perms": perms, "noise_std": jnp.float32(fc.noise_std)},
+        )
+
+    # ------------------------------------------------------------------ step
+    def train_step(self, state: TrainState, batch: dict, key: jax.Array):
+        """One maximum-likelihood step on noisy normalised poses. Metrics: loss = mean NLL
+        (nats per pose), grad_norm (before clipping)."""
+        key = jax.random.fold_in(key, state.step)
+        x = flows.pose_inputs(batch["x2d"])
+        x = x + state.extra["noise_std"] * jax.random.normal(key, x.shape, x.dtype)
+        perms = state.extra["perms"]
+
+        def loss_fn(trainable):
+            return -jnp.mean(flows.log_prob(flows.merge_trainable(trainable, perms), x))
+
+        loss, grads = jax.value_and_grad(loss_fn)(state.params)
+        state = state.apply_gradients(grads=grads)
+        return state, {"loss": loss, "grad_norm": optax.tree.norm(grads)}
+
+    # ------------------------------------------------------------------ eval
+    def _nll(self, state: TrainState, x2d: np.ndarray, batch_size: int):
+        """(clean, noisy) per-pose NLL over a dataset, in fixed-size (padded) chunks."""
+        params = self.flow_params(state)
+        noise_std = state.extra["noise_std"]
+        key = jax.random.key(0)  # fixed: the noisy NLL is comparable across evaluations
+        n = x2d.shape[0]
+        batch_size = min(batch_size, n)
+        clean, noisy = [], []
+        for i in range(0, n, batch_size):
+            chunk = x2d[i : i + batch_size]
+            m = chunk.shape[0]
+            if m < batch_size:  # pad with copies so the jitted function compiles once
+                chunk = np.concatenate([chunk, np.repeat(chunk[:1], batch_size - m, 0)])
+            index = np.arange(i, i + batch_size, dtype=np.int32)
+            c, z = self._nll_pair(params, chunk, noise_std, key, index)
+            clean.append(np.asarray(c)[:m])
+            noisy.append(np.asarray(z)[:m])
+        return np.concatenate(clean), np.concatenate(noisy)
+
+    def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
+        """Mean NLL (nats per pose) of clean (`nll`) and noisy (`nll_noisy`) poses."""
+        clean, noisy = self._nll(state, np.asarray(data["x2d"]), int(config.train.eval_batch_size))
+        return {"nll": float(np.mean(clean)), "nll_noisy": float(np.mean(noisy))}
+
+    # ------------------------------------------------------------------ artefacts
+    def make_prior(self, state: TrainState, train: dict, config: ml_collections.ConfigDict):
+        """The frozen prior with (low, span) from the clean training poses."""
+        params = self.flow_params(state)
+        low, span = flows.nf_nll_range(
+            params,
+            flows.pose_inputs(np.asarray(train["x2d"])),
+            low_quantile=float(config.prior.low_quantile),
+            high_quantile=float(config.prior.high_quantile),
+            batch_size=int(config.train.eval_batch_size),
+        )
+        return flows.make_prior(params, low, span)
+
+    def finalize(self, state, workdir, config, train, val) -> None:
+        """Write `flow_prior.npz`, a JSON summary and `flow_samples.png` into `workdir`."""
+        workdir = Path(workdir)
+        prior = self.make_prior(state, train, config)
+        flows.save_prior(workdir / flows.PRIOR_FILENAME, prior)
+
+        n = int(config.prior.num_samples_png)
+        key = jax.random.fold_in(jax.random.key(int(config.seed)), 1)
+        sampled = np.asarray(self._sample(prior["params"], key, n))
+        real_set = np.asarray((val if val is not None else train)["x2d"])
+        pick = np.linspace(0, real_set.shape[0] - 1, n).astype(int)
+        real = np.asarray(flows.pose_inputs(real_set[pick])).reshape(n, -1, 2)
+        sampled_nll = -flows.batched_log_prob(prior["params"], sampled)
+        summary = {
+            "low": prior["low"],
+            "span": prior["span"],
+            "config": prior["config"],
+            "samples_scaled_nll_mean": float(np.mean((sampled_nll - prior["low"]) / prior["span"])),
+        }
+        sampled = sampled.reshape(n, -1, 2)
+        if val is not None:
+            clean, _ = self._nll(state, np.asarray(val["x2d"]), int(config.train.eval_batch_size))
+            summary["val_nll"] = float(np.mean(clean))
+            summary["val_scaled_nll_mean"] = float(np.mean((clean - prior["low"]) / prior["span"]))
+        (workdir / SUMMARY_JSON).write_text(json.dumps(summary, indent=2) + "\n")
+        plot_samples(workdir / SAMPLES_PNG, sampled, real)
+        _log.info("flow prior written to %s: %s", workdir / flows.PRIOR_FILENAME, summary)
+
+
+def plot_samples(path, sampled: np.ndarray, real: np.ndarray) -> None:
+    """PNG of normalised 2D poses: sampled (top row) and real (bottom row), (n, 17, 2) each."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from epoch_jax import viz
+
+    n = max(len(sampled), len(real))
+    fig = Figure(figsize=(1.6 * n, 3.6))
+    FigureCanvasAgg(fig)
+    for row, (poses, title) in enumerate(((sampled, "sampled"), (real, "real"))):
+        for i, pose in enumerate(poses):
+            ax = fig.add_subplot(2, n, row * n + i + 1)
+            viz.plot_skeleton_2d(ax, pose)
+            ax.set_aspect("equal", adjustable="box")  # fixed limits: the same scale everywhere
+            ax.set_xlim(-2.5, 2.5)
+            ax.set_ylim(2.5, -2.5)  # image coordinates: v grows downwards
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if i == 0:
+                ax.set_ylabel(title)
+    fig.suptitle("Glow 2D pose prior: samples (T = 1) vs real normalised poses")
+    fig.savefig(path, dpi=80)
