@@ -1,0 +1,336 @@
+"""Evaluate a trained model by the protocol of a dataset's papers.
+
+    python evaluate.py --dataset=mpi_inf_3dhp|h36m|3dpw|mocap|synthetic --workdir=DIR
+        [--model=liftnet|regnet|epoch|oracle] [--input=gt|pred]
+        [--config.data.path=...] [--config.data.split=...] [--config.data.<field>=...]
+
+Prints a table (overall, per joint set, per action / sequence / activity), and writes
+`DIR/eval/<dataset>.json` (see `epoch_jax.evaluation.SUMMARY_SCHEMA`) and the PNGs
+`DIR/eval/<dataset>_per_joint.png`, `<dataset>_pck.png`, `<dataset>_cases.png` (the worst
+and median frames: 2D input, predicted vs ground-truth 3D). The protocols are
+`epoch_jax.evaluation.PROTOCOLS`; the metrics are `evaluation.pose_metrics` (the per-sample
+metrics function meant to be shared with training validation).
+
+- `--config.data.*` overrides fields of the data config (`pipeline.default_data_config()`);
+  fields the training run set for the same dataset (`DIR/config.json`) are used unless
+  overridden, so evaluation renders the data as training did (the mocap camera rig and
+  placement, for instance).
+- The split is the protocol's test split (Human3.6M S9, S11; MPI-INF-3DHP TS1-TS6; the 3DPW
+  test set); for `mocap` the whole file unless `--config.data.split` names one.
+- `--input=gt` (default) lifts the dataset's 2D ground truth (Human3.6M's published 2D; for
+  its CPN detections pass `--config.data.input_2d=cpn`). `--input=pred` (2D from RegNet)
+  needs RegNet inference, which is not available yet.
+- `--model=oracle` is a testing / debugging model that returns the ground-truth 3D pose
+  (every error 0, PCK 100; AUC 100 * 30/31 since no error is below the 0 mm threshold). It
+  needs no checkpoint.
+
+Exit status: 0 on success; 1 when the dataset or the checkpoint is missing (one message, no
+traceback); 2 for an unavailable option.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import TextIO
+
+from absl import app, flags
+from ml_collections import config_dict, config_flags
+
+MODELS = ("liftnet", "regnet", "epoch", "oracle")
+INPUTS = ("gt", "pred")
+EVAL_DIR = "eval"  # DIR/eval/
+
+
+class UserError(Exception):
+    """A problem the user can fix (missing data or checkpoint): printed without traceback."""
+
+    def __init__(self, message: str, exit_code: int = 1):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    dataset: str
+    workdir: Path
+    model: str
+    input: str
+    config: config_dict.ConfigDict
+    overrides: tuple[str, ...]  # the --config.* fields given on the command line
+    batch_size: int
+    progress: bool
+    worst: int
+    median: int
+
+
+# Loader options that `pipeline.default_data_config()` does not list, settable from the
+# command line (unset: the loader's default). See the loaders' `load` docstrings.
+LOADER_OPTIONS = {
+    "input_2d": str,  # Human3.6M 2D: "gt" (default), "cpn" (detections), "projected"
+    "subsample": int,  # keep every k-th frame (all loaders; default 1)
+    "univ": bool,  # MPI-INF-3DHP ground truth: univ_annot3 (default True) or annot3
+}
+
+
+def default_config() -> config_dict.ConfigDict:
+    """What `--config.*` overrides: `{"data": pipeline.default_data_config()}`, with `split` a
+    single name ("" for the protocol's split) instead of the training roles' mapping, and
+    the `LOADER_OPTIONS`."""
+    from epoch_jax.data import pipeline
+
+    data = config_dict.ConfigDict(pipeline.default_data_config().to_dict())
+    with data.unlocked():
+        del data["split"]
+        data.split = ""
+        for name, kind in LOADER_OPTIONS.items():
+            if name not in data:
+                data[name] = config_dict.placeholder(kind)
+    return config_dict.ConfigDict({"data": data})
+
+
+def parse_flags(argv: list[str], flag_values: flags.FlagValues) -> Args:
+    """Define and parse this script's flags on `flag_values` (a fresh `FlagValues` in tests)."""
+    from epoch_jax import evaluation
+
+    flags.DEFINE_enum(
+        "dataset",
+        None,
+        list(evaluation.PROTOCOLS),
+        "dataset to evaluate on (its protocol: epoch_jax.evaluation.PROTOCOLS)",
+        flag_values=flag_values,
+    )
+    flags.DEFINE_string(
+        "workdir",
+        None,
+        "training run directory (checkpoint in, eval/ out)",
+        flag_values=flag_values,
+    )
+    flags.DEFINE_enum(
+        "model",
+        "liftnet",
+        MODELS,
+        "model to evaluate; 'oracle' returns the ground truth (testing / debugging)",
+        flag_values=flag_values,
+    )
+    flags.DEFINE_enum(
+        "input",
+        "gt",
+        INPUTS,
+        "2D input: ground truth or RegNet predictions",
+        flag_values=flag_values,
+    )
+    flags.DEFINE_integer(
+        "batch_size",
+        evaluation.DEFAULT_BATCH_SIZE,
+        "frames per jitted call",
+        flag_values=flag_values,
+    )
+    flags.DEFINE_bool("progress", True, "show a progress bar on stderr", flag_values=flag_values)
+    flags.DEFINE_integer("worst", 4, "worst frames in the cases picture", flag_values=flag_values)
+    flags.DEFINE_integer("median", 2, "median frames in the cases picture", flag_values=flag_values)
+    try:
+        # ml_collections reports a misspelt or mistyped --config.* override as one of these,
+        # at definition (it parses the command line then) or at parsing.
+        config_flags.DEFINE_config_dict(
+            "config",
+            default_config(),
+            "data settings; override with --config.data.<field>=value",
+            flag_values=flag_values,
+            lock_config=True,
+            sys_argv=list(argv),  # the overrides come from `argv`, not from sys.argv
+        )
+        rest = flag_values(argv)
+    except (AttributeError, KeyError, TypeError, ValueError) as err:
+        raise flags.Error(f"bad --config override: {err}") from err
+    if len(rest) > 1:
+        raise flags.Error(f"unexpected positional arguments: {rest[1:]}")
+    for name in ("dataset", "workdir"):
+        if not flag_values[name].value:
+            raise flags.Error(f"--{name} is required")
+    if flag_values.batch_size < 1:
+        raise flags.Error(f"--batch_size must be >= 1, got {flag_values.batch_size}")
+    # Dotted field paths of the --config.* overrides ("data.path").
+    overrides = tuple(_flatten_keys(config_flags.get_override_values(flag_values["config"])))
+    return Args(
+        dataset=flag_values.dataset,
+        workdir=Path(flag_values.workdir),
+        model=flag_values.model,
+        input=flag_values.input,
+        config=flag_values.config,
+        overrides=overrides,
+        batch_size=flag_values.batch_size,
+        progress=flag_values.progress,
+        worst=flag_values.worst,
+        median=flag_values.median,
+    )
+
+
+def _flatten_keys(tree: dict, prefix: str = "") -> list[str]:
+    keys = []
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            keys += _flatten_keys(v, f"{prefix}{k}.")
+        else:
+            keys.append(f"{prefix}{k}")
+    return keys
+
+
+# ----------------------------------------------------------------------------- data
+def data_config(args: Args, run_config: dict | None) -> config_dict.ConfigDict:
+    """The data config: defaults < the training run's (same dataset) < the command line."""
+    config = args.config.data.copy_and_resolve_references()
+    given = {k.split(".", 1)[1] for k in args.overrides if k.startswith("data.")}
+    run_data = ((run_config or {}).get("config") or {}).get("data") or {}
+    with config.unlocked():
+        if run_data.get("name") == args.dataset:
+            for key, value in run_data.items():
+                if key in config and key not in given and key not in ("name", "split"):
+                    config[key] = value
+        config.name = args.dataset
+    return config
+
+
+def load_data(args: Args, run_config: dict | None):
+    """Load the evaluation data; a missing dataset becomes a `UserError` with the layout."""
+    from epoch_jax import evaluation
+    from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
+
+    config = data_config(args, run_config)
+    try:
+        return evaluation.load_data(config, config.split or None), config
+    except DatasetNotFoundError as err:
+        raise UserError(
+            f"Dataset not found.\n{err}\nPass its location with --config.data.path=PATH."
+        ) from None
+    except DatasetFormatError as err:
+        raise UserError(f"Dataset file has an unexpected format.\n{err}") from None
+
+
+# ----------------------------------------------------------------------------- models
+def _oracle(y3d):
+    """The testing model: the ground truth itself."""
+    return y3d
+
+
+def _lift_with(params, x2d, cam):
+    from epoch_jax import inference
+
+    return inference.lift(x2d, cam, params)
+
+
+def _train_hint(workdir: Path) -> str:
+    return f"Train one with: python train.py --model=liftnet --workdir={workdir}"
+
+
+def load_predictor(args: Args, run_config: dict | None):
+    """(predict_fn, input_keys, meta) for `--model` / `--input`, or a `UserError`."""
+    import jax
+
+    if args.input == "pred":
+        raise UserError(
+            "--input=pred (2D poses predicted by RegNet) is not available yet: RegNet "
+            "inference on the dataset images is not implemented. Use --input=gt; for "
+            "Human3.6M detections pass --config.data.input_2d=cpn.",
+            exit_code=2,
+        )
+    if args.model == "oracle":
+        return _oracle, ("y3d",), {"model": "oracle (returns the ground truth)"}
+    if args.model in ("regnet", "epoch"):
+        raise UserError(
+            f"--model={args.model} evaluates from images, which is not available yet; "
+            "use --model=liftnet (2D -> 3D lifting).",
+            exit_code=2,
+        )
+    from epoch_jax.training.checkpoints import CHECKPOINT_DIR, CheckpointError
+
+    ckpt_dir = args.workdir / CHECKPOINT_DIR
+    steps = [p for p in ckpt_dir.iterdir() if p.name.isdigit()] if ckpt_dir.is_dir() else []
+    if not steps:
+        raise UserError(
+            f"No checkpoint in {args.workdir} (looked for {ckpt_dir}/<step>/).\n"
+            + _train_hint(args.workdir)
+        )
+    trained = (run_config or {}).get("model")
+    if trained not in (None, "liftnet"):
+        raise UserError(
+            f"{args.workdir} holds a run of model {trained!r}, not LiftNet.\n"
+            + _train_hint(args.workdir)
+        )
+    try:
+        from epoch_jax import inference
+    except ImportError as err:
+        raise UserError(
+            f"LiftNet inference is not available in this installation ({err})."
+        ) from None
+    try:
+        # (params, meta); ValueError: not a LiftNet run, or parameters that do not fit it.
+        loaded = inference.load_liftnet(args.workdir)
+    except (FileNotFoundError, CheckpointError, ValueError) as err:
+        raise UserError(
+            f"No usable checkpoint in {args.workdir}: {err}\n" + _train_hint(args.workdir)
+        ) from None
+    params = loaded[0] if isinstance(loaded, tuple) else loaded
+    # A Partial: the parameters are traced arguments of the jitted step, not constants.
+    fn = jax.tree_util.Partial(_lift_with, params)
+    return (
+        fn,
+        ("x2d", "cam"),
+        {"model": "liftnet", "checkpoint_steps": sorted(int(p.name) for p in steps)},
+    )
+
+
+# ----------------------------------------------------------------------------- run
+def run(args: Args, out: TextIO = sys.stdout) -> dict[str, Path]:
+    """Evaluate and write the outputs; raises `UserError` for a missing dataset / checkpoint."""
+    from epoch_jax import evaluation
+    from epoch_jax.training import loop
+
+    run_config = loop.read_run_config(args.workdir) if args.workdir.is_dir() else None
+    predict_fn, input_keys, meta = load_predictor(args, run_config)
+    data, config = load_data(args, run_config)
+    results = evaluation.evaluate(
+        predict_fn,
+        data,
+        args.dataset,
+        batch_size=args.batch_size,
+        input_keys=input_keys,
+        progress=args.progress,
+        meta={
+            **meta,
+            "input": args.input,
+            "split": data["report"]["split"],
+            "workdir": str(args.workdir),
+            "data_config": config.to_dict(),
+        },
+    )
+    out.write(evaluation.format_table(results) + "\n")
+    paths = evaluation.write_outputs(
+        results, data, args.workdir / EVAL_DIR, worst=args.worst, median=args.median
+    )
+    for kind, path in paths.items():
+        out.write(f"wrote {kind}: {path}\n")
+    return paths
+
+
+def main(args: Args) -> None:
+    try:
+        run(args)
+    except UserError as err:
+        sys.stderr.write(f"{err}\n")
+        sys.exit(err.exit_code)
+
+
+def _parse_or_exit(argv: list[str]) -> Args:
+    # A custom absl flags_parser must report flag errors itself.
+    try:
+        return parse_flags(argv, flags.FLAGS)
+    except flags.Error as err:
+        sys.stderr.write(f"FATAL Flags parsing error: {err}\n")
+        sys.stderr.write("Pass --helpshort or --helpfull to see help on flags.\n")
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    app.run(main, flags_parser=_parse_or_exit)
