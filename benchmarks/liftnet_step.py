@@ -1,0 +1,136 @@
+"""LiftNet training-step throughput, comparable with ../shared/benchmarks/torch_liftnet_step.py.
+
+    .venv/bin/python benchmarks/liftnet_step.py --batch=256 --steps=20 [--dtype=float32]
+
+Times `LiftNetTask.train_step` (the cycle with its two lifts, the six losses, backward and
+AdamW; jitted once with the state donated) at the PyTorch reference's sizes: the lifter
+52 -> 1024 with 3 residual blocks and a 17-wide head, a frozen Glow prior of 8 steps with
+512-wide couplings over 34 values, batch 256, AdamW on the lifter only. Inputs are synthetic
+poses seen by random cameras ~5 m away (`data.pipeline`, as the reference's `make_batch`), a
+new rotation angle per sample and step. Differences from the reference, all elementwise and
+negligible in cost: our depth parametrisation (`models/liftnet.py`), the bone-ratio target
+(the Human3.6M prior rather than the batch mean), global-norm gradient clipping, and a few
+monitoring metrics (batch MPJPE / PA-MPJPE).
+
+Prints one JSON line: samples_per_s, ms_per_step (mean over `--steps` timed steps after
+`--warmup` untimed ones), compile_s (lower + compile of the step), device, dtype, the final
+loss, and the machine's load while timing (other processes' CPU share, as the reference does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from epoch_jax import flows, skeleton
+from epoch_jax.data import pipeline
+from epoch_jax.training import liftnet_task
+
+REPO = Path(__file__).resolve().parents[1]
+# The PyTorch reference's sizes (torch_liftnet_step.py: HIDDEN, N_BLOCKS, FLOW_STEPS, FLOW_HIDDEN).
+REF_DIM_L, REF_BLOCKS, REF_FLOW_STEPS, REF_FLOW_HIDDEN = 1024, 3, 8, 512
+
+
+def load_config():
+    """`configs/liftnet.py::get_config()` (configs/ is a folder of files, not a package)."""
+    path = REPO / "configs" / "liftnet.py"
+    spec = importlib.util.spec_from_file_location("liftnet_config", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.get_config()
+
+
+def _cpu_busy_s() -> tuple[float, float]:
+    """Machine-wide busy and steal CPU seconds (Linux /proc/stat), NaN elsewhere."""
+    try:
+        with open("/proc/stat") as fh:
+            v = [int(x) for x in fh.readline().split()[1:]]
+    except OSError:
+        return float("nan"), float("nan")
+    hz = os.sysconf("SC_CLK_TCK")
+    idle = v[3] + (v[4] if len(v) > 4 else 0)
+    steal = v[7] if len(v) > 7 else 0
+    return (sum(v[:8]) - idle - steal) / hz, steal / hz
+
+
+def build(batch: int, dtype: str, dim_l: int = REF_DIM_L, seed: int = 0):
+    """(task, state, batch) at the reference's sizes."""
+    config = load_config()
+    config.dtype = dtype
+    config.model.dim_l = dim_l
+    config.model.num_blocks = REF_BLOCKS
+    config.train.batch_size = batch
+    data_cfg = {"name": "synthetic", "num_train": 2 * batch, "seed": seed}
+    data = liftnet_task._lifting_split(pipeline.make_lifting_data(data_cfg, "train"), "train")
+    data = jax.tree.map(lambda a: a[:batch], data)
+    if data["x2d"].shape[0] != batch:
+        raise RuntimeError(f"could not render {batch} poses (got {data['x2d'].shape[0]})")
+    key = jax.random.key(seed)
+    k_flow, k_net = jax.random.split(key)
+    flow = flows.init(k_flow, 2 * skeleton.NUM_JOINTS, REF_FLOW_STEPS, REF_FLOW_HIDDEN)
+    prior = flows.make_prior(flow, low=0.0, span=1.0)  # a random, frozen flow, as the reference
+    task = liftnet_task.LiftNetTask()
+    state = task.make_state(config, k_net, prior, jnp.asarray(skeleton.BONE_RATIO_PRIOR))
+    return task, state, jax.device_put(data)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--dtype", default="auto", help="auto (bf16 on GPU), float32, bfloat16")
+    ap.add_argument("--dim-l", type=int, default=REF_DIM_L)
+    args = ap.parse_args(argv)
+
+    task, state, batch = build(args.batch, args.dtype, args.dim_l)
+    key = jax.random.key(1)
+    step = jax.jit(task.train_step, donate_argnums=0)
+    t0 = time.perf_counter()
+    compiled = step.lower(state, batch, key).compile()
+    compile_s = time.perf_counter() - t0
+    for _ in range(args.warmup):
+        state, metrics = compiled(state, batch, key)
+    jax.block_until_ready(metrics)
+    busy0, steal0 = _cpu_busy_s()
+    cpu0 = time.process_time()
+    t0 = time.perf_counter()
+    for _ in range(args.steps):
+        state, metrics = compiled(state, batch, key)
+    loss = float(metrics["loss"])  # waits for the last step
+    dt = time.perf_counter() - t0
+    own_cpu = time.process_time() - cpu0
+    busy1, steal1 = _cpu_busy_s()
+    ncpu = os.cpu_count() or 1
+    device = jax.devices()[0]
+    result = {
+        "framework": "jax",
+        "batch": args.batch,
+        "dim_l": args.dim_l,
+        "dtype": jnp.dtype(task.model.dtype).name,
+        "samples_per_s": round(args.steps * args.batch / dt, 2),
+        "ms_per_step": round(1000.0 * dt / args.steps, 3),
+        "compile_s": round(compile_s, 3),
+        "steps": args.steps,
+        "final_loss": round(loss, 5),
+        "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
+        "jax": jax.__version__,
+        "foreign_cpu_frac": round(max(0.0, (busy1 - busy0) - own_cpu) / (dt * ncpu), 4),
+        "steal_frac": round((steal1 - steal0) / (dt * ncpu), 4),
+    }
+    if not np.isfinite(loss):
+        raise FloatingPointError(f"non-finite loss {loss}")
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,149 @@
+"""Config of LiftNet (`python train.py --model=liftnet`).
+
+`get_config(arg)`: `arg` picks a preset.
+- None (default): the fresh-machine run on the embedded synthetic poses (random cameras),
+  unsupervised, with a quick stand-in flow prior fitted first; ~7 minutes on a (busy) 2-core
+  CPU. Three settings differ from the paper's so that 2,000 steps give a useful model:
+  dim_l = 512 (a 1024-wide step is ~2.5x slower on a CPU), lr = 1e-3, and w_nf = 10.
+  Measured on the synthetic val split (PA-MPJPE; the flat lift at the true root depth scores
+  111 mm): the paper's w_nf = 1 made the lifts *worse* than flat within 600 steps (147 mm at
+  lr 1e-3, 129 mm after 500 steps at lr 2e-4): the cycle terms are then best reduced by
+  implausible poses that the weak stand-in prior does not rule out; w_nf = 10 gave 93 mm at
+  600 steps (dim_l 256) and this preset 43.4 mm at 2,000 steps (N-MPJPE 52.4, MPJPE 59.2).
+- "paper": the paper's training (Sec. 4): dim_l 1024, AdamW lr 2e-4, weight decay 1e-5,
+  batch 256, the supplementary's weights (w_nf = 1), 100 epochs of the Human3.6M training
+  set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the flow prior of a
+  flow run (`flow.workdir`, default workdirs/flow: run `python train.py --model=flow` first).
+- "mocap": the mocap npz at `--config.data.path` rendered through the four Human3.6M cameras
+  (the placement protocol of `data/render.py`), its train / val splits; otherwise the
+  default's settings.
+- "tiny": a seconds-long smoke run (tests).
+
+Ablations are overrides: `--config.camera_model=weak` (the W row), `--config.loss.w_nf=0`
+(and every other `loss.w_*`), and the supervised baseline `--config.supervision=full`.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from epoch_jax import losses
+from epoch_jax.models import liftnet
+
+PAPER_EPOCHS = 100
+PAPER_BATCH = 256
+# Human3.6M training 2D poses (S1, S5, S6, S7, S8 x 4 cameras, 50 fps), the set lifting
+# papers train on (e.g. Martinez et al. 2017, VideoPose3D).
+_H36M_TRAIN_POSES = 1_559_752
+# Mean bone lengths (mm) of the training populations, the size of a first lift
+# (models/liftnet.py, "Scale"): the synthetic generator's template (data/synthetic.py,
+# mean of 20,000 poses of `sample_poses(0, .)`, std 5.6% per person) and the CMU dev data
+# (train split).
+_SYNTHETIC_BONE_MM = 253.6
+_CMU_BONE_MM = 264.0
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+    config = ml_collections.ConfigDict()
+    config.seed = 0
+    config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (training/precision.py)
+    config.camera_model = "full"  # "full" perspective or "weak" (the ablation's W row)
+    config.supervision = "none"  # "none" (the method) or "full" (the supervised baseline)
+
+    # ------------------------------------------------------------------ data
+    config.data = ml_collections.ConfigDict()
+    config.data.name = "synthetic"  # data.pipeline.DATASETS
+    config.data.path = ""  # mocap npz / dataset folder
+    config.data.val_split = "val"
+    config.data.seed = 0
+    config.data.num_train = 100_000  # synthetic poses per split
+    config.data.num_val = 5_000
+    config.data.num_test = 10_000
+    config.data.rig = "auto"  # random cameras for synthetic, the H36M rig for mocap
+
+    # ------------------------------------------------------------------ model
+    config.model = ml_collections.ConfigDict()
+    config.model.dim_l = 512  # paper (and the reference benchmark): 1024; see the docstring
+    config.model.num_blocks = 3  # paper: 3 residual blocks
+    config.model.negative_slope = 0.01
+    config.model.bone_length_mm = _SYNTHETIC_BONE_MM
+    config.model.scale_correction = 0.0  # learned log-size bound; 0 unsupervised (liftnet.py)
+
+    config.cycle = ml_collections.ConfigDict()
+    config.cycle.angle_range_deg = (10.0, 350.0)  # rotation about the vertical (paper)
+
+    # ------------------------------------------------------------------ losses
+    # Weights of the supplementary: lambda = 10 on L2D and L_bone, 0.1 on L_limbs.
+    config.loss = ml_collections.ConfigDict(dict(losses.DEFAULT_WEIGHTS))
+    config.loss.w_nf = 10.0  # paper: 1 (the "paper" preset); see the docstring
+    config.loss.bone_prior = "data"  # "h36m", "data" or "batch" (training/liftnet_task.py)
+
+    # ------------------------------------------------------------------ flow prior
+    config.flow = ml_collections.ConfigDict()
+    config.flow.workdir = ""  # a `train.py --model=flow` run; '' = the quick stand-in below
+    config.flow.quick_steps = 400  # 0: no stand-in (then L_NF needs a workdir or w_nf = 0)
+    config.flow.quick_num_steps = 4
+    config.flow.quick_hidden = 128
+    config.flow.quick_batch_size = 256
+    config.flow.quick_lr = 1e-3
+    config.flow.noise_std = 0.01  # as configs/flow.py
+
+    # ------------------------------------------------------------------ optimisation
+    # AdamW lr 2e-4, weight decay 1e-5 (paper). No schedule is given; a short warmup, then a
+    # cosine decay to lr x end_lr_factor (1.0: constant).
+    config.optim = ml_collections.ConfigDict()
+    config.optim.lr = 1e-3  # paper: 2e-4 (the "paper" preset)
+    config.optim.weight_decay = 1e-5
+    config.optim.warmup_steps = 100
+    config.optim.end_lr_factor = 0.1
+    config.optim.grad_clip = 10.0  # global-norm clip: guards against rare outlier batches
+
+    config.train = ml_collections.ConfigDict()
+    config.train.steps = 2000
+    config.train.batch_size = 256
+    config.train.log_every = 100
+    config.train.eval_every = 500
+    config.train.ckpt_every = 500
+    config.train.keep_checkpoints = 2
+    config.train.eval_batch_size = 1000
+
+    if arg == "paper":
+        config.data.name = "h36m"
+        config.model.dim_l = 1024
+        config.loss.w_nf = losses.DEFAULT_WEIGHTS["w_nf"]
+        config.optim.lr = 2e-4
+        config.model.bone_length_mm = liftnet.DEFAULT_BONE_LENGTH_MM
+        config.loss.bone_prior = "h36m"
+        config.flow.workdir = "workdirs/flow"
+        config.flow.quick_steps = 0
+        config.optim.warmup_steps = 1000
+        config.optim.end_lr_factor = 1.0
+        config.train.batch_size = PAPER_BATCH
+        config.train.steps = PAPER_EPOCHS * (_H36M_TRAIN_POSES // PAPER_BATCH)
+        config.train.log_every = 500
+        config.train.eval_every = 20_000
+        config.train.ckpt_every = 20_000
+        config.train.keep_checkpoints = 3
+        config.train.eval_batch_size = 4096
+    elif arg == "mocap":
+        config.data.name = "mocap"
+        config.model.bone_length_mm = _CMU_BONE_MM
+    elif arg == "tiny":
+        config.data.num_train = 256
+        config.data.num_val = 64
+        config.model.dim_l = 32
+        config.flow.quick_steps = 10
+        config.flow.quick_num_steps = 2
+        config.flow.quick_hidden = 16
+        config.optim.warmup_steps = 2
+        config.train.steps = 6
+        config.train.batch_size = 32
+        config.train.log_every = 2
+        config.train.eval_every = 3
+        config.train.ckpt_every = 0  # the last step only
+        config.train.eval_batch_size = 64
+    elif arg not in (None, ""):
+        raise ValueError(
+            f"configs/liftnet.py: unknown preset {arg!r}; expected None, 'paper', 'mocap' or 'tiny'"
+        )
+    return config

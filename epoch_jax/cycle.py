@@ -1,0 +1,93 @@
+"""The LiftNet cycle (paper Algorithm 1): lift, rotate, project, lift, inverse-rotate, project.
+
+    forward branch:  x_hat --lift--> y_hat --rotate--> y_hat_r --project--> x_hat_r
+    backward branch: x_hat_r --lift--> y_tilde_r --inverse rotate--> y_tilde --project--> x_tilde
+
+All poses are in the canonical world frame (mm, z up); the rotation is about the world vertical
+axis through the pelvis (`camera.rotate_about_vertical`), by one angle per pose.
+
+The lift is a callable `lift_fn(x2d, cam, root_depth) -> depth (..., J)` (e.g.
+`models.liftnet.depth_fn(model, params)`); the cycle back-projects its depths through the
+camera, so both lifts reproduce their input 2D exactly. The second lift is told the root depth:
+the rotation keeps the pelvis fixed, so the root of y_hat_r is the root of y_hat, at the depth
+the first lift chose (see `models/liftnet.py`, "Scale", for why the lifter must not re-estimate
+it). With true depths the cycle is the identity: x_tilde == x_hat and y_tilde == y_hat.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from epoch_jax import camera, skeleton
+from epoch_jax.camera import Camera
+
+# The paper's rotation range about the vertical axis: U[10 deg, 350 deg] per sample, which
+# excludes near-identity rotations (they would make the cycle trivially consistent).
+ANGLE_RANGE_DEG = (10.0, 350.0)
+
+LiftFn = Callable[[jax.Array, Camera, "jax.Array | None"], jax.Array]
+
+
+class CycleOutputs(NamedTuple):
+    """Every intermediate of the cycle (a pytree). Poses (..., J, 3) world mm, 2D (..., J, 2) px."""
+
+    x_hat: jax.Array  # the input 2D pose
+    y_hat: jax.Array  # lift(x_hat)
+    y_hat_r: jax.Array  # rotate(y_hat)
+    x_hat_r: jax.Array  # project(y_hat_r)
+    y_tilde_r: jax.Array  # lift(x_hat_r)
+    y_tilde: jax.Array  # inverse_rotate(y_tilde_r)
+    x_tilde: jax.Array  # project(y_tilde)
+    angle: jax.Array  # (...) radians
+
+
+def sample_angles(
+    key: jax.Array, shape: tuple[int, ...], range_deg: tuple[float, float] = ANGLE_RANGE_DEG
+) -> jax.Array:
+    """(shape) rotation angles in radians, uniform in `range_deg`."""
+    low, high = np.deg2rad(range_deg[0]), np.deg2rad(range_deg[1])
+    return jax.random.uniform(key, shape, jnp.float32, low, high)
+
+
+def run_cycle(
+    lift_fn: LiftFn,
+    x_hat: jax.Array,
+    cam: Camera,
+    angle: jax.Array,
+    camera_model: str = "full",
+) -> CycleOutputs:
+    """Algorithm 1 of the paper as one pure function.
+
+    Args:
+      lift_fn: `(x2d (..., J, 2), cam, root_depth (...) | None) -> depth (..., J)` in mm.
+      x_hat: (..., J, 2) pixels.
+      cam: `Camera` broadcastable against the pose's leading dimensions.
+      angle: (...) radians, one rotation per pose (`sample_angles`).
+      camera_model: 'full' (perspective) or 'weak' (the ablation's W row): the projection and
+        back-projection used for both lifts and both projections.
+    Returns:
+      `CycleOutputs`.
+    """
+    project, back_project = camera.projection_fns(camera_model)
+    x_hat = jnp.asarray(x_hat, jnp.float32)
+    if x_hat.ndim < 2 or x_hat.shape[-1] != 2:
+        raise ValueError(f"x_hat: expected shape (..., J, 2), got {tuple(x_hat.shape)}")
+    angle = jnp.asarray(angle, jnp.float32)
+    if angle.shape != x_hat.shape[:-2]:
+        raise ValueError(f"angle: expected shape {tuple(x_hat.shape[:-2])}, got {angle.shape}")
+
+    w_hat = lift_fn(x_hat, cam, None)
+    y_hat = back_project(x_hat, w_hat, cam)
+    y_hat_r = camera.rotate_about_vertical(y_hat, angle)
+    x_hat_r = project(y_hat_r, cam)
+    # The pelvis is the rotation's fixed point: its depth in the rotated pose is w_hat's.
+    w_tilde_r = lift_fn(x_hat_r, cam, w_hat[..., skeleton.ROOT])
+    y_tilde_r = back_project(x_hat_r, w_tilde_r, cam)
+    y_tilde = camera.inverse_rotate_about_vertical(y_tilde_r, angle)
+    x_tilde = project(y_tilde, cam)
+    return CycleOutputs(x_hat, y_hat, y_hat_r, x_hat_r, y_tilde_r, y_tilde, x_tilde, angle)

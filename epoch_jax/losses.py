@@ -1,0 +1,250 @@
+"""The LiftNet losses (paper Sec. 3.1-3.2, supplementary "Optimization of Loss Function Weights").
+
+One function per term, each pure `jnp` on (..., J, 2|3) poses and reduced to a scalar mean over
+every leading (batch) dimension:
+
+- `l2d(x_hat, x_tilde)`: L1 between the input 2D pose and its version after the cycle, per
+  coordinate, in units of the pose's 2D size (`normalization.pose_scale` of x_hat): a pixel
+  error means nothing without the pose's size in pixels, and this keeps the term independent of
+  the image resolution and of the subject's distance.
+- `l3d(y_a, y_b)`: mean per-joint L2 distance in metres (ElePose and the PyTorch reference).
+- `nf_loss(x2d, flow_prior)`: -log p of the normalised 2D pose under the frozen flow, scaled
+  to ~[0, 1] by the flow's (low, span) (`flows.nf_loss`).
+- `bone_ratio_loss(y)`: ElePose's prior on the ratios of the 16 bone lengths to their mean,
+  sum over bones of the squared difference, scale-free.
+- `limbs_loss(y)`: the paper's fold constraint on knees and elbows, with the fold direction per
+  limb from `skeleton.LIMB_FOLD_SIGN`.
+- `deformation_loss(y_hat, y_tilde)`: pairs of poses of the batch (each with its neighbour,
+  `jnp.roll` by one) must have been deformed alike by the cycle, in metres.
+
+`liftnet_loss` combines them with the weights of the supplementary (lambda = 10 on L2D and
+L_bone, 0.1 on L_limbs, 1 elsewhere; `DEFAULT_WEIGHTS`), each weight a config field.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from epoch_jax import flows, normalization, skeleton
+
+MM_PER_M = 1000.0  # 3D terms are in metres, so a 5 cm error costs 0.05
+_EPS = 1e-8
+
+# Supplementary: lambda = 10 on L2D and L_bone, 0.1 on L_limbs (a regulariser), NF scaled to
+# [0, 1] with weight 1, L3D and L_def weight 1.
+DEFAULT_WEIGHTS: Mapping[str, float] = {
+    "w_2d": 10.0,
+    "w_3d": 1.0,
+    "w_nf": 1.0,
+    "w_bone": 10.0,
+    "w_limbs": 0.1,
+    "w_def": 1.0,
+}
+TERMS = ("l2d", "l3d", "nf", "bone", "limbs", "def")  # metric names, in `DEFAULT_WEIGHTS` order
+
+# Joint indices as int32: jax caches the device constant of a numpy index array, and an int64
+# one cached under `jax.enable_x64` (the float64 gradient checks) breaks later float32 gathers.
+_BONE_CHILDREN = np.asarray(skeleton.BONE_CHILDREN, np.int32)
+_BONE_PARENTS = np.asarray(skeleton.BONE_PARENTS, np.int32)
+_LIMBS = np.asarray(skeleton.LIMBS, np.int32)  # (L, 3) proximal, middle, distal joints
+
+
+def _check(name: str, x: jax.Array, dim: int) -> jax.Array:
+    x = jnp.asarray(x)
+    if x.ndim < 2 or x.shape[-1] != dim:
+        raise ValueError(f"{name}: expected shape (..., J, {dim}), got {tuple(x.shape)}")
+    return x
+
+
+def _check_same(name_a: str, a: jax.Array, name_b: str, b: jax.Array) -> None:
+    if a.shape != b.shape:
+        raise ValueError(f"{name_b}: expected the shape of {name_a} {a.shape}, got {b.shape}")
+
+
+def _safe_norm(v: jax.Array, axis: int = -1) -> jax.Array:
+    """Euclidean norm with a finite gradient at 0."""
+    return jnp.sqrt(jnp.sum(v * v, axis=axis) + _EPS)
+
+
+def _unit(v: jax.Array) -> jax.Array:
+    return v / _safe_norm(v)[..., None]
+
+
+# ----------------------------------------------------------------------------- cycle terms
+def l2d(x_hat: jax.Array, x_tilde: jax.Array, scale: jax.Array | None = None) -> jax.Array:
+    """L1 2D cycle loss: mean over poses, joints and (u, v) of |x_hat - x_tilde| / scale.
+
+    Args:
+      x_hat, x_tilde: (..., J, 2) in the same unit (pixels).
+      scale: (...) per-pose unit; default the 2D size of x_hat (`pose_scale`, no gradient).
+    """
+    x_hat, x_tilde = _check("x_hat", x_hat, 2), _check("x_tilde", x_tilde, 2)
+    _check_same("x_hat", x_hat, "x_tilde", x_tilde)
+    if scale is None:
+        scale = jax.lax.stop_gradient(normalization.pose_scale(x_hat))
+    err = jnp.abs(x_hat - x_tilde) / (jnp.asarray(scale)[..., None, None] + _EPS)
+    return jnp.mean(err)
+
+
+def l3d(y_a: jax.Array, y_b: jax.Array, unit_mm: float = MM_PER_M) -> jax.Array:
+    """L2 3D cycle loss: mean per-joint Euclidean distance, (..., J, 3) mm -> scalar in metres."""
+    y_a, y_b = _check("y_a", y_a, 3), _check("y_b", y_b, 3)
+    _check_same("y_a", y_a, "y_b", y_b)
+    return jnp.mean(_safe_norm(y_a - y_b)) / unit_mm
+
+
+def deformation_loss(
+    y_hat: jax.Array, y_tilde: jax.Array, unit_mm: float = MM_PER_M, shift: int = 1
+) -> jax.Array:
+    """L_def: || (y_hat_a - y_hat_b) - (y_tilde_a - y_tilde_b) || for pairs of the batch.
+
+    Each pose a is paired with b = the pose `shift` places before it along the batch axis (the
+    axis in front of the joints, `jnp.roll`), so every pose is in two pairs. Mean per-joint
+    distance in metres.
+
+    Args:
+      y_hat, y_tilde: (..., B, J, 3) mm, B >= 2.
+    """
+    y_hat, y_tilde = _check("y_hat", y_hat, 3), _check("y_tilde", y_tilde, 3)
+    _check_same("y_hat", y_hat, "y_tilde", y_tilde)
+    if y_hat.ndim < 3 or y_hat.shape[-3] < 2:
+        raise ValueError(
+            f"y_hat: expected shape (..., B, J, 3) with B >= 2 poses, got {tuple(y_hat.shape)}"
+        )
+    e = y_hat - y_tilde  # (a - b) - (a~ - b~) = e_a - e_b
+    return jnp.mean(_safe_norm(e - jnp.roll(e, shift, axis=-3))) / unit_mm
+
+
+def supervised_loss(y_hat: jax.Array, y_gt: jax.Array, unit_mm: float = MM_PER_M) -> jax.Array:
+    """The supervised baseline's L3D: root-relative mean per-joint distance to the ground truth
+    (metres). Root-relative because the absolute position of a lift is fixed by the size
+    convention of `models/liftnet.py`, not learned."""
+    y_hat, y_gt = _check("y_hat", y_hat, 3), _check("y_gt", y_gt, 3)
+    _check_same("y_hat", y_hat, "y_gt", y_gt)
+    root = slice(skeleton.ROOT, skeleton.ROOT + 1)
+    return l3d(y_hat - y_hat[..., root, :], y_gt - y_gt[..., root, :], unit_mm)
+
+
+def nf_loss(x2d: jax.Array, flow_prior: Mapping[str, Any]) -> jax.Array:
+    """L_NF: mean scaled -log p of (..., J, 2) poses (any unit) under the frozen flow prior.
+
+    `flow_prior` is `{"params", "low", "span", "config"}` (`flows.make_prior` /
+    `flows.load_prior`); the flow parameters get no gradient, the poses do.
+    """
+    x2d = _check("x2d", x2d, 2)
+    return jnp.mean(flows.nf_loss(flow_prior, x2d.astype(jnp.float32)))
+
+
+# ----------------------------------------------------------------------------- priors
+def bone_lengths(y: jax.Array) -> jax.Array:
+    """(..., J, 3) -> (..., 16) lengths of `skeleton.BONES`."""
+    y = _check("y", y, 3)
+    return _safe_norm(y[..., _BONE_CHILDREN, :] - y[..., _BONE_PARENTS, :])
+
+
+def bone_ratios(y: jax.Array) -> jax.Array:
+    """(..., J, 3) -> (..., 16) bone lengths divided by their mean (scale-free)."""
+    lengths = bone_lengths(y)
+    return lengths / jnp.mean(lengths, axis=-1, keepdims=True)
+
+
+def bone_ratio_loss(y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR) -> jax.Array:
+    """L_bone (ElePose): mean over poses of sum_bones (r - prior)^2, r = `bone_ratios(y)`.
+
+    Args:
+      y: (..., J, 3).
+      prior: (16,) target ratios in `skeleton.BONES` order (the Human3.6M prior by default);
+        None for the batch's own mean ratios (no gradient), which suits a dataset whose
+        proportions differ from Human3.6M's.
+    """
+    r = bone_ratios(y)
+    if prior is None:
+        target = jax.lax.stop_gradient(jnp.mean(r.reshape(-1, r.shape[-1]), axis=0))
+    else:
+        target = jnp.asarray(prior, r.dtype)
+        if target.shape != (len(skeleton.BONES),):
+            raise ValueError(f"prior: expected shape ({len(skeleton.BONES)},), got {target.shape}")
+    return jnp.mean(jnp.sum((r - target) ** 2, axis=-1))
+
+
+def body_normal(y: jax.Array) -> jax.Array:
+    """(..., J, 3) -> (..., 3) unit forward normal of the hips-spine plane.
+
+    N = B x A with B = right hip -> left hip and A = pelvis -> thorax (`skeleton.HIPS`,
+    `skeleton.SPINE_AXIS`): forward (the facing direction) in a right-handed frame. The paper
+    writes N = A x B; only the sign differs, which `skeleton.LIMB_FOLD_SIGN` accounts for.
+    """
+    y = _check("y", y, 3)
+    hips = y[..., skeleton.HIPS[1], :] - y[..., skeleton.HIPS[0], :]
+    spine = y[..., skeleton.SPINE_AXIS[1], :] - y[..., skeleton.SPINE_AXIS[0], :]
+    return _unit(jnp.cross(hips, spine))
+
+
+def limb_fold(y: jax.Array) -> jax.Array:
+    """(..., J, 3) -> (..., L) the signed fold violation of each limb of `skeleton.LIMBS`.
+
+    P_l = N . unit(proximal), D_l = N . unit(distal) (cosines, so scale-free), and the
+    violation is sign_l (P_l - D_l) with sign_l from `skeleton.LIMB_FOLD_SIGN`: positive for a
+    knee whose shin points further forward than its thigh and for an elbow whose forearm points
+    further backward than its upper arm.
+    """
+    n = body_normal(y)[..., None, :]
+    a, b, c = (y[..., _LIMBS[:, k], :] for k in range(3))
+    proximal = jnp.sum(n * _unit(b - a), axis=-1)
+    distal = jnp.sum(n * _unit(c - b), axis=-1)
+    return jnp.asarray(skeleton.LIMB_FOLD_SIGN, y.dtype) * (proximal - distal)
+
+
+def limbs_loss(y: jax.Array) -> jax.Array:
+    """L_limbs (paper eq. 3): mean over poses and limbs of max(0, fold violation)."""
+    return jnp.mean(jax.nn.relu(limb_fold(y)))
+
+
+# ----------------------------------------------------------------------------- total
+def liftnet_loss(
+    out: Any,
+    flow_prior: Mapping[str, Any] | None,
+    weights: Mapping[str, float] = DEFAULT_WEIGHTS,
+    *,
+    bone_prior: Any = skeleton.BONE_RATIO_PRIOR,
+    y_gt: jax.Array | None = None,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """L_lift = w_2d L2D + w_3d L3D + w_nf L_NF + w_bone L_bone + w_limbs L_limbs + w_def L_def.
+
+    Args:
+      out: `cycle.CycleOutputs`.
+      flow_prior: the frozen flow (see `nf_loss`); None only when `weights["w_nf"] == 0`.
+      weights: `w_2d, w_3d, w_nf, w_bone, w_limbs, w_def` (a config's `loss` block).
+      bone_prior: the target of `bone_ratio_loss` (None: the batch mean).
+      y_gt: (..., J, 3) ground truth: the supervised baseline, whose loss is
+        `w_3d * supervised_loss(y_hat, y_gt)` alone; the unsupervised terms are still computed
+        and returned as metrics (without gradient).
+    Returns:
+      (total, terms): terms holds every term unweighted ("l2d", "l3d", "nf", "bone", "limbs",
+      "def", and "sup" when supervised).
+    """
+    missing = [k for k in DEFAULT_WEIGHTS if k not in weights]
+    if missing:
+        raise ValueError(f"weights: missing {missing} (expected keys {list(DEFAULT_WEIGHTS)})")
+    w = {k: float(weights[k]) for k in DEFAULT_WEIGHTS}
+    if flow_prior is None and w["w_nf"] != 0.0:
+        raise ValueError("flow_prior: required when weights['w_nf'] != 0 (got None)")
+    terms = {
+        "l2d": l2d(out.x_hat, out.x_tilde),
+        "l3d": l3d(out.y_hat_r, out.y_tilde_r),
+        "nf": nf_loss(out.x_hat_r, flow_prior) if flow_prior is not None else jnp.zeros(()),
+        "bone": bone_ratio_loss(out.y_hat, bone_prior),
+        "limbs": limbs_loss(out.y_hat),
+        "def": deformation_loss(out.y_hat, out.y_tilde),
+    }
+    if y_gt is not None:
+        terms = {k: jax.lax.stop_gradient(v) for k, v in terms.items()}
+        terms["sup"] = supervised_loss(out.y_hat, y_gt)
+        return w["w_3d"] * terms["sup"], terms
+    total = sum(w[k] * terms[t] for k, t in zip(DEFAULT_WEIGHTS, TERMS, strict=True))
+    return total, terms

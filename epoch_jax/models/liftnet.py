@@ -1,0 +1,282 @@
+"""LiftNet: the MLP that lifts a 2D pose and its camera to per-joint depths (paper Sec. 3.2).
+
+Architecture (paper): input 2J + 18 values (2D pose, flattened [R|t], f, c, s) -> Dense(dim_l)
+-> 3 residual blocks of two Dense layers -> Dense(J), the per-joint depth parameters w. The 3D
+pose is the back-projection of the *input* 2D pose with those depths through the camera, so
+`project(lift(x2d)) == x2d` by construction and the network only decides depths.
+
+Input scaling (`input_features`). Pixels mean nothing without the intrinsics, so the 2D pose
+enters as rays `r_j = (x_j - c) / f` (the normalised image plane, unit-free):
+- slots 1..J-1: the rays relative to the root ray, divided by their mean root-to-joint
+  distance `sigma` (`normalization.normalize_2d`): the pose's shape, independent of distance;
+- slot 0 (the root, always zero after centring): the root ray itself, i.e. where the subject
+  stands in the field of view, which sets the perspective distortion;
+- R (9) as is; t / 1000 (3, metres); log(f / F_REF_PX) (2); c / f (2, the principal point in
+  ray units); log(s) (2). Every value is O(1) for pixel cameras and for RegNet's crop cameras.
+
+Depth parametrisation (`depths_from_outputs`). Head output a (J values; slot 0 unused):
+    w_j = d_root (1 + sigma o_j),   o_0 = 0,   o_j = a_j for j >= 1.
+The camera-frame offset of joint j from the root is d_root [(r_j - r_0) + sigma o_j r_j,
+sigma o_j], i.e. d_root sigma [q_j + o_j r_j, o_j] with q_j the normalised 2D the network sees:
+o_j is a depth offset in units of the pose's 2D size, so the *shape* does not depend on d_root,
+and d_root only sets the size (scaling about the camera centre leaves the projection unchanged).
+A smooth guard keeps `1 + sigma o_j` above 0.1 (the depth of every joint above a tenth of the
+root depth, never active on a real pose); it only matters for wild outputs early in training.
+
+Scale (why d_root is not a network output). Unsupervised, nothing observes the absolute scale:
+L2D, L_NF, L_bone and L_limbs are scale-invariant and L3D / L_def in mm shrink with the pose, so
+a free root depth collapses toward the camera. ElePose fixes the root depth (d = pred + 10).
+Here a first lift (`root_depth=None`) is scaled about the camera centre so that its mean 3D
+bone length is the population's (`bone_length_mm`; default `MEAN_BONE_PER_ROOT_HEAD *
+skeleton.MEAN_ROOT_HEAD_MM` = 264 mm). Bone lengths do not change with pose or view, unlike any
+2D size (the mean root-to-joint 2D distance of one body varies by 11% (std) with pose and view
+on the CMU dev set), so this is a far better absolute scale than a reference depth from the 2D
+extent, and nothing in the losses can shrink the pose.
+The cycle's second lift gets `root_depth` from the first: the rotation about the vertical axis
+through the pelvis leaves the pelvis where it is, so its depth is known exactly, and a second
+size estimate from the rotated 2D (a side view of a T-pose is narrower) would make L3D
+penalise a scale mismatch that a perfect lifter cannot avoid.
+`scale_correction > 0` lets slot 0 of the head multiply the first-lift size by
+exp(scale_correction tanh(a_0)) (for supervised training, where the size is observed).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from epoch_jax import camera, losses, normalization, skeleton
+from epoch_jax.camera import Camera
+
+# Focal-length unit of the log-focal input: Human3.6M's cameras have f ~ 1145 px
+# (../shared/reference/dataset-formats.md §2.2), so log(f / 1000) is ~0.1 for them.
+F_REF_PX = 1000.0
+
+# Mean bone length (over the 16 bones of `skeleton.BONES`) per mean pelvis-to-head-top
+# distance: 264.0 mm / 700.5 mm on the train split of ../shared/data/cmu_mocap17_dev.npz
+# (7,180 frames); Human3.6M S1's published bone lengths give ~259 mm. A ratio, so that the
+# default follows `skeleton.MEAN_ROOT_HEAD_MM`.
+MEAN_BONE_PER_ROOT_HEAD = 0.377
+DEFAULT_BONE_LENGTH_MM = MEAN_BONE_PER_ROOT_HEAD * skeleton.MEAN_ROOT_HEAD_MM
+
+# `1 + sigma o_j` is kept above this fraction (smoothly) so no joint reaches the camera.
+_MIN_REL_DEPTH = 0.1
+_EPS = 1e-6
+
+NUM_CAMERA_FEATURES = 18  # R (9) + t (3) + f (2) + c (2) + s (2)
+
+
+def _broadcast(x2d: jax.Array, cam: Camera) -> tuple[jax.Array, Camera]:
+    """Broadcast the pose's and the camera's batch dimensions against each other."""
+    shape = jnp.broadcast_shapes(x2d.shape[:-2], cam.batch_shape)
+    x2d = jnp.broadcast_to(x2d, (*shape, *x2d.shape[-2:]))
+    cam = jax.tree.map(jnp.asarray, cam).broadcast_to(shape)
+    return x2d, cam
+
+
+def _check_x2d(x2d: jax.Array, num_joints: int) -> None:
+    if x2d.ndim < 2 or x2d.shape[-2:] != (num_joints, 2):
+        raise ValueError(f"x2d: expected shape (..., {num_joints}, 2), got {tuple(x2d.shape)}")
+
+
+def rays(x2d: jax.Array, cam: Camera) -> jax.Array:
+    """(..., J, 2) px -> (..., J, 2) normalised image-plane coordinates `(x - c) / f`."""
+    return (x2d - cam.c[..., None, :]) / cam.f[..., None, :]
+
+
+def input_features(x2d: jax.Array, cam: Camera) -> tuple[jax.Array, jax.Array]:
+    """The network input and the 2D size used by the depth parametrisation (module docstring).
+
+    Args:
+      x2d: (..., J, 2) pixels.
+      cam: a `Camera` broadcastable against the pose's leading dimensions.
+    Returns:
+      features (..., 2J + 18) float32 and sigma (...) the mean root-to-joint ray distance.
+    """
+    x2d = jnp.asarray(x2d, jnp.float32)
+    x2d, cam = _broadcast(x2d, cam)
+    r = rays(x2d, cam)
+    sigma = normalization.pose_scale(r)
+    shape2d = normalization.normalize_2d(r, sigma)
+    # Slot 0 is identically zero after root-centring: carry the root ray there instead.
+    shape2d = shape2d.at[..., skeleton.ROOT, :].set(r[..., skeleton.ROOT, :])
+    batch = x2d.shape[:-2]
+    feats = jnp.concatenate(
+        [
+            normalization.flatten_2d(shape2d),
+            cam.R.reshape(*batch, 9),
+            cam.t / 1000.0,
+            jnp.log(cam.f / F_REF_PX),
+            cam.c / cam.f,
+            jnp.log(cam.s),
+        ],
+        axis=-1,
+    )
+    return feats.astype(jnp.float32), sigma
+
+
+def _soft_floor(x: jax.Array, floor: float) -> jax.Array:
+    """Identity above `floor`; `floor exp(x / floor - 1)` below (C1, positive)."""
+    below = floor * jnp.exp(jnp.minimum(x, floor) / floor - 1.0)
+    return jnp.where(x > floor, x, below)
+
+
+def camera_frame_pose(
+    x2d: jax.Array, depth: jax.Array, cam: Camera, camera_model: str = "full"
+) -> jax.Array:
+    """(..., J, 2) px, (..., J) mm -> (..., J, 3) camera-frame mm, as `back_project` does.
+
+    The rotation R does not change lengths, so the size normalisation works in this frame.
+    """
+    r = rays(x2d, cam)
+    lateral = depth if camera_model == "full" else depth[..., skeleton.ROOT : skeleton.ROOT + 1]
+    return jnp.concatenate([r * lateral[..., None], depth[..., None]], axis=-1)
+
+
+def mean_bone_length(points: jax.Array) -> jax.Array:
+    """(..., J, 3) -> (...) mean length of the 16 bones of `skeleton.BONES`."""
+    return jnp.mean(losses.bone_lengths(points), axis=-1)
+
+
+def depths_from_outputs(
+    outputs: jax.Array,
+    x2d: jax.Array,
+    cam: Camera,
+    sigma: jax.Array,
+    root_depth: jax.Array | None = None,
+    *,
+    camera_model: str = "full",
+    bone_length_mm: float = DEFAULT_BONE_LENGTH_MM,
+    scale_correction: float = 0.0,
+) -> jax.Array:
+    """Head outputs -> per-joint depths in mm (the parametrisation of the module docstring).
+
+    Args:
+      outputs: (..., J) raw head outputs a (slot 0: the optional size correction).
+      x2d: (..., J, 2) pixels, cam: the camera (broadcast against x2d), sigma: (...).
+      root_depth: (...) mm, the known root depth (the cycle's second lift), or None to fix the
+        size so that the mean bone length is `bone_length_mm`.
+    Returns:
+      (..., J) float32 depths, with `depth[..., ROOT] == root_depth` when it is given.
+    """
+    outputs = outputs.astype(jnp.float32)
+    o = outputs.at[..., skeleton.ROOT].set(0.0)
+    rel = _soft_floor(1.0 + sigma[..., None] * o, _MIN_REL_DEPTH)  # depth / root depth
+    if root_depth is not None:
+        return jnp.asarray(root_depth, jnp.float32)[..., None] * rel
+    # At root depth 1 / sigma the pose's 2D size is 1 (well scaled for the bone lengths); its
+    # mean bone length b then gives the root depth that makes it `bone_length_mm`.
+    inv_sigma = 1.0 / (sigma + _EPS)
+    unit_pose = camera_frame_pose(x2d, rel * inv_sigma[..., None], cam, camera_model)
+    d_root = bone_length_mm * inv_sigma / mean_bone_length(unit_pose)
+    if scale_correction > 0.0:
+        d_root = d_root * jnp.exp(scale_correction * jnp.tanh(outputs[..., skeleton.ROOT]))
+    return d_root[..., None] * rel
+
+
+class LiftNet(nn.Module):
+    """2D pose + camera -> per-joint camera-frame depths w (..., J) in mm, float32.
+
+    Attributes:
+      dim_l: width of the embedding and of the residual blocks (paper: dim_l; 1024).
+      num_blocks: residual blocks of two Dense layers each (paper: 3).
+      num_joints: J.
+      dtype: compute dtype of the trunk (bfloat16 on GPU); params, the head, the depths and the
+        geometry stay float32.
+      negative_slope: LeakyReLU slope (PyTorch's default 0.01, as ElePose and the reference).
+      camera_model: 'full' (perspective) or 'weak' (the ablation's W row); used by the size
+        normalisation of a first lift.
+      bone_length_mm: the mean bone length of the population (the size of a first lift).
+      scale_correction: bound of the learned log-size correction (0: off, the unsupervised
+        default; see the module docstring).
+    """
+
+    dim_l: int = 1024
+    num_blocks: int = 3
+    num_joints: int = skeleton.NUM_JOINTS
+    dtype: Any = jnp.float32
+    negative_slope: float = 0.01
+    camera_model: str = "full"
+    bone_length_mm: float = DEFAULT_BONE_LENGTH_MM
+    scale_correction: float = 0.0
+
+    def setup(self):
+        if self.camera_model not in ("full", "weak"):
+            raise ValueError(f"camera_model: expected 'full' or 'weak', got {self.camera_model!r}")
+        dense = lambda n, name: nn.Dense(
+            n, dtype=self.dtype, param_dtype=jnp.float32, name=name
+        )  # fmt: skip
+        self.embed = dense(self.dim_l, "embed")
+        self.blocks = [
+            (dense(self.dim_l, f"block{i}_fc1"), dense(self.dim_l, f"block{i}_fc2"))
+            for i in range(self.num_blocks)
+        ]
+        # The head runs in float32: a bf16 output (8 bits of mantissa) would quantise the depth
+        # offsets to ~1% of the pose size. Small init: the lifts start near the 2D plane.
+        self.head = nn.Dense(
+            self.num_joints,
+            dtype=jnp.float32,
+            param_dtype=jnp.float32,
+            kernel_init=nn.initializers.variance_scaling(0.01, "fan_in", "truncated_normal"),
+            name="head",
+        )
+
+    def outputs(self, features: jax.Array) -> jax.Array:
+        """(..., 2J + 18) -> (..., J) raw head outputs (float32)."""
+        act = lambda h: nn.leaky_relu(h, self.negative_slope)
+        h = act(self.embed(features))
+        for fc1, fc2 in self.blocks:
+            h = h + act(fc2(act(fc1(h))))
+        return self.head(h.astype(jnp.float32))
+
+    def __call__(self, x2d: jax.Array, cam: Camera, root_depth: jax.Array | None = None):
+        """Per-joint depths.
+
+        Args:
+          x2d: (..., J, 2) pixels.
+          cam: `Camera`, broadcastable against the pose's leading dimensions.
+          root_depth: (...) mm or None (see `depths_from_outputs`).
+        Returns:
+          (..., J) float32 camera-frame depths in mm; `back_project(x2d, w, cam)` is the pose.
+        """
+        x2d = jnp.asarray(x2d, jnp.float32)
+        _check_x2d(x2d, self.num_joints)
+        x2d, cam = _broadcast(x2d, cam)
+        feats, sigma = input_features(x2d, cam)
+        return depths_from_outputs(
+            self.outputs(feats),
+            x2d,
+            cam,
+            sigma,
+            root_depth,
+            camera_model=self.camera_model,
+            bone_length_mm=self.bone_length_mm,
+            scale_correction=self.scale_correction,
+        )
+
+
+def depth_fn(model: LiftNet, params):
+    """The `(x2d, cam, root_depth) -> depth` callable that `cycle.run_cycle` takes."""
+    return lambda x2d, cam, root_depth=None: model.apply(params, x2d, cam, root_depth)
+
+
+def lift(
+    model: LiftNet, params, x2d: jax.Array, cam: Camera, root_depth: jax.Array | None = None
+) -> jax.Array:
+    """(..., J, 2) px + Camera -> (..., J, 3) world mm: the back-projection at LiftNet's depths."""
+    x2d = jnp.asarray(x2d, jnp.float32)
+    _check_x2d(x2d, model.num_joints)
+    x2d, cam = _broadcast(x2d, cam)
+    _, back_project = camera.projection_fns(model.camera_model)
+    return back_project(x2d, model.apply(params, x2d, cam, root_depth), cam)
+
+
+def init(model: LiftNet, key: jax.Array, batch: int = 1):
+    """Parameters for `model` from a dummy batch (a standing pose in front of a camera)."""
+    spread = jnp.linspace(-1.0, 1.0, model.num_joints)[:, None] * jnp.array([0.1, 0.2])
+    x2d = jnp.broadcast_to(spread, (batch, model.num_joints, 2))
+    cam = Camera(jnp.ones((batch, 2)), jnp.zeros((batch, 2)), jnp.eye(3), jnp.zeros(3))
+    return jax.jit(model.init)(key, x2d, cam)  # jitted: eager init dispatches ~100 small ops

@@ -1,0 +1,311 @@
+"""Training LiftNet: the `Task` of `python train.py --model=liftnet`.
+
+Data (`config.data`): the lifting data of `data.pipeline.make_lifting_data` (2D poses rendered
+from 3D poses through cameras). The step reads `x2d` (px) and `cam`; the ground-truth `y3d`
+is only read by the supervised baseline (`config.supervision = "full"`) and by the metrics.
+
+Step (`train_step`): one rotation angle per pose, U[`config.cycle.angle_range_deg`]; the cycle
+of `epoch_jax.cycle` with the camera model `config.camera_model` ('full' or 'weak', the
+ablation's W row); `losses.liftnet_loss` with the weights `config.loss.w_*` (each ablation row
+is a config). Unsupervised (`supervision = "none"`, the default) nothing but the 2D poses and
+the cameras enters the loss; `"full"` trains on `w_3d * supervised_loss(y_hat, y3d)` alone.
+Metrics: `loss`, every term, `grad_norm`, and the training batch's `mpjpe_mm` /
+`pa_mpjpe_mm` (monitoring only, no gradient).
+
+The NF prior (`config.flow`): `workdir` names a flow run (`python train.py --model=flow`) whose
+`flow_prior.npz` is loaded. With an empty workdir a small stand-in flow is fitted in memory on
+the training 2D poses first (`flow.quick_steps`, a warning says so; seconds on a CPU), and with
+`quick_steps = 0` (or `loss.w_nf = 0`) the NF term is off.
+
+The bone-ratio target (`config.loss.bone_prior`): "h36m" (ElePose's Human3.6M prior,
+`skeleton.BONE_RATIO_PRIOR`), "data" (the mean ratios of the training set's 3D poses, computed
+once; this is how ElePose's prior was obtained for Human3.6M, and it suits datasets with other
+skeleton conventions) or "batch" (the batch's own mean ratios, no external prior).
+
+State: `training.state.TrainState` with `params` = LiftNet's Flax params and
+`extra = {"flow_prior": {"params", "low", "span"} | None, "bone_prior": (16,) | None}`.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+
+from epoch_jax import camera, cycle, flows, losses, metrics, skeleton
+from epoch_jax.camera import Camera
+from epoch_jax.models import liftnet
+from epoch_jax.training import precision
+from epoch_jax.training.flow_task import make_optimizer
+from epoch_jax.training.state import TrainState
+
+LIFTED_PNG = "liftnet_lifted.png"
+SUPERVISIONS = ("none", "full")
+BONE_PRIORS = ("h36m", "data", "batch")
+_NUM_PNG_ROWS = 4
+_BONE_PRIOR_POSES = 20_000  # poses for the "data" bone-ratio prior (a mean: plenty)
+
+_log = logging.getLogger(__name__)
+
+
+class Settings(NamedTuple):
+    """What the step needs from the config, resolved once (static under jit)."""
+
+    camera_model: str
+    supervised: bool
+    weights: dict
+    angle_range_deg: tuple[float, float]
+
+
+def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
+    if config.supervision not in SUPERVISIONS:
+        raise ValueError(
+            f"config.supervision: expected one of {SUPERVISIONS}, got {config.supervision!r}"
+        )
+    camera.projection_fns(config.camera_model)  # validates the name
+    if config.loss.bone_prior not in BONE_PRIORS:
+        raise ValueError(
+            f"config.loss.bone_prior: expected one of {BONE_PRIORS}, got {config.loss.bone_prior!r}"
+        )
+    weights = {k: float(config.loss[k]) for k in losses.DEFAULT_WEIGHTS}
+    low, high = (float(a) for a in config.cycle.angle_range_deg)
+    return Settings(config.camera_model, config.supervision == "full", weights, (low, high))
+
+
+def make_model(config: ml_collections.ConfigDict, dtype=None) -> liftnet.LiftNet:
+    """The LiftNet of a config (`dtype`: the compute dtype; default from `config.dtype`)."""
+    m = config.model
+    return liftnet.LiftNet(
+        dim_l=int(m.dim_l),
+        num_blocks=int(m.num_blocks),
+        dtype=precision.compute_dtype(config.dtype) if dtype is None else dtype,
+        negative_slope=float(m.negative_slope),
+        camera_model=config.camera_model,
+        bone_length_mm=float(m.bone_length_mm),
+        scale_correction=float(m.scale_correction),
+    )
+
+
+def _lifting_split(data: Any, split: str) -> dict:
+    """The fields LiftNet trains and evaluates on, as float32 host arrays."""
+    for key in ("x2d", "y3d", "cam"):
+        if key not in data:
+            raise ValueError(f"data[{split!r}]: expected a {key!r} entry (lifting data)")
+    x2d = np.asarray(data["x2d"], np.float32)
+    n = x2d.shape[0]
+    if x2d.ndim != 3 or x2d.shape[1:] != (skeleton.NUM_JOINTS, 2) or n == 0:
+        raise ValueError(f"data[{split!r}]['x2d']: expected shape (N>0, 17, 2), got {x2d.shape}")
+    y3d = np.asarray(data["y3d"], np.float32)
+    if y3d.shape != (n, skeleton.NUM_JOINTS, 3):
+        raise ValueError(f"data[{split!r}]['y3d']: expected shape ({n}, 17, 3), got {y3d.shape}")
+    cam = data["cam"]
+    if not isinstance(cam, Camera):
+        raise TypeError(f"data[{split!r}]['cam']: expected a Camera, got {type(cam).__name__}")
+    cam = cam.broadcast_to((n,))
+    cam = Camera(*(np.asarray(a, np.float32) for a in (cam.f, cam.c, cam.R, cam.t, cam.s)))
+    bad = ~(np.isfinite(x2d).all(axis=(1, 2)) & np.isfinite(y3d).all(axis=(1, 2)))
+    if bad.any():
+        raise ValueError(f"data[{split!r}]: {int(bad.sum())} poses with NaN/inf coordinates")
+    return {"x2d": x2d, "y3d": y3d, "cam": cam}
+
+
+def _check_flow_dim(prior: dict, source: str) -> None:
+    dim = flows.flow_dim(prior["params"])
+    if dim != 2 * skeleton.NUM_JOINTS:
+        raise ValueError(
+            f"{source}: expected a flow over {2 * skeleton.NUM_JOINTS} values (17 joints x 2), "
+            f"got {dim}"
+        )
+
+
+def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigDict) -> dict:
+    """A small stand-in flow prior fitted in memory (see the module docstring)."""
+    # RegNet's task has the implementation (imported on use: it pulls in RegNet's modules).
+    from epoch_jax.training import regnet_task
+
+    return regnet_task.quick_flow_prior(x2d, key, fc)
+
+
+class LiftNetTask:
+    """LiftNet as a `training.task.Task`."""
+
+    name = "liftnet"
+
+    def __init__(self):
+        self.model: liftnet.LiftNet | None = None
+        self.settings: Settings | None = None
+        self._predict = None
+
+    # ------------------------------------------------------------------ data
+    def load_data(self, config: ml_collections.ConfigDict):
+        """(train, val) lifting data `{"x2d", "y3d", "cam"}` (`data.pipeline`)."""
+        from epoch_jax.data import pipeline  # imported on use: train.py imports tasks lazily
+
+        train = _lifting_split(pipeline.make_lifting_data(config.data, "train"), "train")
+        val_split = config.data.get("val_split", "val")
+        val = None
+        if val_split:
+            val = _lifting_split(pipeline.make_lifting_data(config.data, val_split), val_split)
+        n = train["x2d"].shape[0]
+        _log.info(
+            "LiftNet: %d training poses; %d steps of %d = %.1f epochs",
+            n, config.train.steps, config.train.batch_size,
+            config.train.steps * config.train.batch_size / n,
+        )  # fmt: skip
+        return train, val
+
+    # ------------------------------------------------------------------ state
+    def flow_prior(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
+        """The frozen prior for L_NF, or None when the term is off (module docstring)."""
+        fc = config.flow
+        if float(config.loss.w_nf) == 0.0:
+            _log.info("LiftNet: loss.w_nf = 0, no flow prior")
+            return None
+        if fc.workdir:
+            prior = flows.load_prior_from_workdir(fc.workdir)
+            _check_flow_dim(prior, f"config.flow.workdir={fc.workdir}")
+            _log.info("LiftNet: flow prior from %s (%s)", fc.workdir, prior["config"])
+            return prior
+        if int(fc.quick_steps) > 0:
+            _log.warning(
+                "LiftNet: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
+                "(%d steps on the training 2D poses, fitted now). For the real prior, train one "
+                "(`python train.py --model=flow`) and set --config.flow.workdir.",
+                int(fc.quick_steps),
+            )
+            return quick_flow_prior(train["x2d"], key, fc)
+        raise ValueError(
+            "config.flow: L_NF needs a flow prior: set flow.workdir to a flow run, or "
+            "flow.quick_steps > 0 for a quick stand-in, or loss.w_nf = 0 to train without L_NF"
+        )
+
+    @staticmethod
+    def bone_prior(config: ml_collections.ConfigDict, train: dict) -> jax.Array | None:
+        """The bone-ratio target of `config.loss.bone_prior` (None: the batch mean)."""
+        kind = config.loss.bone_prior
+        if kind == "h36m":
+            return jnp.asarray(skeleton.BONE_RATIO_PRIOR)
+        if kind == "batch":
+            return None
+        y3d = np.asarray(train["y3d"])
+        pick = np.linspace(0, len(y3d) - 1, min(len(y3d), _BONE_PRIOR_POSES)).astype(int)
+        ratios = jax.jit(losses.bone_ratios)(jnp.asarray(y3d[pick]))
+        return jnp.mean(ratios, axis=0).astype(jnp.float32)
+
+    def init_state(self, config, key, train) -> TrainState:
+        """Fresh LiftNet, optimizer, flow prior and bone prior."""
+        k_init, k_flow = jax.random.split(key)
+        prior = self.flow_prior(config, k_flow, train)
+        return self.make_state(config, k_init, prior, self.bone_prior(config, train))
+
+    def make_state(self, config, key, prior, bone_prior) -> TrainState:
+        """The state from its parts (also used by benchmarks/liftnet_step.py)."""
+        self.settings = settings_from_config(config)
+        self.model = make_model(config)
+        self._predict = None
+        params = liftnet.init(self.model, key)["params"]
+        extra = {"flow_prior": None, "bone_prior": bone_prior}
+        if prior is not None:
+            extra["flow_prior"] = {
+                "params": prior["params"],
+                "low": jnp.float32(prior["low"]),
+                "span": jnp.float32(prior["span"]),
+            }
+        return TrainState.create(
+            apply_fn=self.model.apply, params=params, tx=make_optimizer(config), extra=extra
+        )
+
+    # ------------------------------------------------------------------ step
+    def loss(self, params, extra: dict, batch: dict, angle: jax.Array):
+        """(total, (terms, cycle outputs)) of one batch (the step's objective)."""
+        s = self.settings
+        lift_fn = liftnet.depth_fn(self.model, {"params": params})
+        out = cycle.run_cycle(lift_fn, batch["x2d"], batch["cam"], angle, s.camera_model)
+        total, terms = losses.liftnet_loss(
+            out,
+            extra["flow_prior"],
+            s.weights,
+            bone_prior=extra["bone_prior"],
+            y_gt=batch["y3d"] if s.supervised else None,
+        )
+        return total, (terms, out)
+
+    def train_step(self, state: TrainState, batch: dict, key: jax.Array):
+        """One AdamW step on L_lift (module docstring)."""
+        key = jax.random.fold_in(key, state.step)
+        angle = cycle.sample_angles(key, batch["x2d"].shape[:1], self.settings.angle_range_deg)
+        grad_fn = jax.value_and_grad(self.loss, has_aux=True)
+        (loss, (terms, out)), grads = grad_fn(state.params, state.extra, batch, angle)
+        state = state.apply_gradients(grads=grads)
+        y_hat, y3d = jax.lax.stop_gradient(out.y_hat), batch["y3d"]
+        return state, {
+            "loss": loss,
+            **terms,
+            "grad_norm": optax.tree.norm(grads),
+            "mpjpe_mm": jnp.mean(metrics.mpjpe(y_hat, y3d)),
+            "pa_mpjpe_mm": jnp.mean(metrics.pa_mpjpe(y_hat, y3d)),
+        }
+
+    # ------------------------------------------------------------------ eval
+    def predict(self, params, x2d: jax.Array, cam: Camera) -> jax.Array:
+        """(B, 17, 2) px + Camera -> (B, 17, 3) world mm (jittable)."""
+        return liftnet.lift(self.model, {"params": params}, x2d, cam)
+
+    def predict_dataset(self, state: TrainState, data: dict, batch_size: int) -> np.ndarray:
+        """Lifted poses of a whole dataset, in fixed-size (padded) jitted batches."""
+        if self._predict is None:
+            self._predict = jax.jit(self.predict)
+        n = data["x2d"].shape[0]
+        batch_size = max(1, min(int(batch_size), n))
+        out = []
+        for start in range(0, n, batch_size):
+            idx = np.arange(start, min(start + batch_size, n))
+            m = len(idx)
+            idx = np.concatenate([idx, np.full(batch_size - m, idx[0])])  # one compilation
+            cam = jax.tree.map(lambda a, idx=idx: a[idx], data["cam"])
+            out.append(np.asarray(self._predict(state.params, data["x2d"][idx], cam))[:m])
+        return np.concatenate(out)
+
+    def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
+        """PA-MPJPE, N-MPJPE (least-squares scale) and root-relative MPJPE in mm (means)."""
+        pred = self.predict_dataset(state, data, int(config.train.eval_batch_size))
+        per = _pose_errors(jnp.asarray(pred), jnp.asarray(data["y3d"]))
+        return {k: float(np.mean(v)) for k, v in per.items()}
+
+    # ------------------------------------------------------------------ artefacts
+    def finalize(self, state, workdir, config, train, val) -> None:
+        """Write `liftnet_lifted.png`: a few lifted poses (2D input, 3D front and side views,
+        the ground truth dashed) from the validation set (the training set without one)."""
+        from epoch_jax import viz
+
+        data = val if val is not None else train
+        n = data["x2d"].shape[0]
+        pick = np.linspace(0, n - 1, min(_NUM_PNG_ROWS, n)).astype(int)
+        sub = jax.tree.map(lambda a: a[pick], data)
+        pred = self.predict_dataset(state, sub, len(pick))
+        per = _pose_errors(jnp.asarray(pred), jnp.asarray(sub["y3d"]))
+        centres = np.asarray(sub["cam"].center)
+        viz.lifted_grid_png(
+            Path(workdir) / LIFTED_PNG,
+            sub["x2d"],
+            pred,
+            sub["y3d"],
+            titles=[f"PA-MPJPE {e:.0f} mm" for e in np.asarray(per["pa_mpjpe_mm"])],
+            azimuths=[viz.front_azimuth(y, c) for y, c in zip(sub["y3d"], centres, strict=True)],
+        )
+        _log.info("LiftNet: wrote %s", Path(workdir) / LIFTED_PNG)
+
+
+@jax.jit
+def _pose_errors(pred: jax.Array, gt: jax.Array) -> dict[str, jax.Array]:
+    return {
+        "pa_mpjpe_mm": metrics.pa_mpjpe(pred, gt),
+        "n_mpjpe_mm": metrics.n_mpjpe(pred, gt),
+        "mpjpe_mm": metrics.mpjpe(pred, gt),
+    }

@@ -1,0 +1,143 @@
+"""LiftNet training (epoch_jax/training/liftnet_task.py), its config and inference."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from epoch_jax import camera, inference, losses
+from epoch_jax.training import liftnet_task, loop
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "liftnet.py"
+
+
+def get_config(arg=None):
+    spec = importlib.util.spec_from_file_location("liftnet_config", CONFIG)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.get_config(arg)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One tiny end-to-end training run (quick flow prior, 6 steps, 2 evaluations)."""
+    workdir = tmp_path_factory.mktemp("liftnet")
+    task = liftnet_task.LiftNetTask()
+    config = get_config("tiny")
+    state = loop.fit(task, config, workdir, progress=False)
+    _, val = task.load_data(config)
+    return task, config, state, workdir, val
+
+
+def test_config_fields():
+    config = get_config()
+    assert config.train.batch_size == 256 and config.dtype == "auto"
+    assert config.camera_model == "full" and config.supervision == "none"
+    assert config.optim.weight_decay == 1e-5 and config.flow.workdir == ""
+    # The paper's model, optimizer and weights (supplementary): lambda = 10 on L2D and
+    # L_bone, 0.1 on L_limbs, 1 elsewhere.
+    paper = get_config("paper")
+    assert paper.model.dim_l == 1024 and paper.model.num_blocks == 3
+    assert paper.optim.lr == 2e-4 and paper.optim.weight_decay == 1e-5
+    assert {k: paper.loss[k] for k in losses.DEFAULT_WEIGHTS} == {
+        "w_2d": 10.0, "w_3d": 1.0, "w_nf": 1.0, "w_bone": 10.0, "w_limbs": 0.1, "w_def": 1.0
+    }  # fmt: skip
+    assert paper.data.name == "h36m" and paper.flow.workdir and paper.loss.bone_prior == "h36m"
+    assert get_config("mocap").data.name == "mocap"
+    with pytest.raises(ValueError, match="unknown preset"):
+        get_config("papr")
+
+
+def test_fit_logs_every_term_and_evaluates(run):
+    _, config, state, workdir, _ = run
+    assert int(state.step) == config.train.steps
+    records = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
+    train = [r for r in records if r["split"] == "train"]
+    val = [r for r in records if r["split"] == "val"]
+    assert {*losses.TERMS, "loss", "grad_norm", "pa_mpjpe_mm"} <= set(train[-1])
+    assert [r["step"] for r in val] == [3, 6]
+    for key in ("pa_mpjpe_mm", "n_mpjpe_mm", "mpjpe_mm"):
+        assert 0.0 < val[-1][key] < 1000.0
+    assert (workdir / liftnet_task.LIFTED_PNG).stat().st_size > 10_000
+
+
+def test_evaluate_matches_metrics_on_predictions(run):
+    task, config, state, _, val = run
+    pred = task.predict_dataset(state, val, 48)  # two padded batches
+    chex.assert_shape(pred, val["y3d"].shape)
+    # The lift reproduces its 2D input through the dataset's cameras.
+    np.testing.assert_allclose(camera.project(pred, val["cam"]), val["x2d"], atol=0.05)
+    results = task.evaluate(state, val, config)
+    from epoch_jax import metrics
+
+    expected = float(jnp.mean(metrics.pa_mpjpe(jnp.asarray(pred), jnp.asarray(val["y3d"]))))
+    np.testing.assert_allclose(results["pa_mpjpe_mm"], expected, rtol=1e-4)
+
+
+def test_load_liftnet_and_lift(run):
+    task, config, state, workdir, val = run
+    params, meta = inference.load_liftnet(workdir)
+    assert meta["step"] == config.train.steps
+    assert meta["model_config"]["dim_l"] == config.model.dim_l
+    x2d, cam = val["x2d"][:5], jax.tree.map(lambda a: a[:5], val["cam"])
+    expected = jax.jit(task.predict)(state.params, x2d, cam)
+    lift = jax.jit(inference.lift)  # the params are traced arguments
+    np.testing.assert_allclose(lift(x2d, cam, params), expected, rtol=1e-5, atol=1e-2)
+    # Leading dimensions and vmap.
+    two = lift(np.stack([x2d, x2d]), cam[None], params)
+    chex.assert_shape(two, (2, 5, 17, 3))
+    vmapped = jax.jit(jax.vmap(lambda x, c: inference.lift(x, c, params)))(x2d, cam)
+    np.testing.assert_allclose(vmapped, expected, rtol=1e-5, atol=1e-2)
+    # Differentiable with respect to the 2D input.
+    grad = jax.jit(jax.grad(lambda x: jnp.sum(inference.lift(x, cam, params)[..., 2])))
+    chex.assert_tree_all_finite(grad(jnp.asarray(x2d)))
+    with pytest.raises(TypeError, match="LiftNetParams"):
+        inference.lift(x2d, cam, params.variables)
+
+
+def test_load_liftnet_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"config\.json"):
+        inference.load_liftnet(tmp_path)
+    (tmp_path / "config.json").write_text(json.dumps({"model": "flow", "config": {}}))
+    with pytest.raises(ValueError, match="not 'liftnet'"):
+        inference.load_liftnet(tmp_path)
+
+
+def test_step_variants_trace_once(run):
+    """The W row's camera and the supervised baseline (one compilation for both switches):
+    finite steps, the supervised loss alone, and the step traces once."""
+    _, _, _, _, data = run
+    config = get_config("tiny")
+    config.camera_model = "weak"
+    config.supervision = "full"
+    config.flow.quick_steps = 0
+    config.loss.w_nf = 0.0
+    task = liftnet_task.LiftNetTask()
+    state = task.init_state(config, jax.random.key(0), data)
+    chex.clear_trace_counter()
+    step = jax.jit(chex.assert_max_traces(task.train_step, n=1))
+    for i in range(2):
+        batch = jax.tree.map(lambda a, i=i: a[16 * i : 16 * (i + 1)], data)
+        state, metrics = step(state, batch, jax.random.key(i))
+        chex.assert_tree_all_finite(metrics)
+    np.testing.assert_allclose(metrics["loss"], metrics["sup"], rtol=1e-6)  # w_3d = 1
+
+
+def test_settings_errors():
+    config = get_config("tiny")
+    config.supervision = "some"
+    with pytest.raises(ValueError, match="supervision"):
+        liftnet_task.settings_from_config(config)
+    config = get_config("tiny")
+    config.camera_model = "ortho"
+    with pytest.raises(ValueError, match="camera_model"):
+        liftnet_task.settings_from_config(config)
+    config = get_config("tiny")
+    config.loss.bone_prior = "cmu"
+    with pytest.raises(ValueError, match="bone_prior"):
+        liftnet_task.settings_from_config(config)
