@@ -28,8 +28,10 @@ HEAD = 10  # head top in Human3.6M
 
 # 16 bones as (child, parent), ordered by child index; the order of BONE_RATIO_PRIOR.
 BONES: tuple[tuple[int, int], ...] = tuple((j, p) for j, p in enumerate(PARENTS) if p >= 0)
-BONE_CHILDREN = np.array([c for c, _ in BONES])
-BONE_PARENTS = np.array([p for _, p in BONES])
+# int32: JAX caches numpy constants, and an int64 index array traced once under x64 breaks
+# later float32 gathers.
+BONE_CHILDREN = np.array([c for c, _ in BONES], dtype=np.int32)
+BONE_PARENTS = np.array([p for _, p in BONES], dtype=np.int32)
 
 JOINTS_LEFT: tuple[int, ...] = (4, 5, 6, 11, 12, 13)
 JOINTS_RIGHT: tuple[int, ...] = (1, 2, 3, 14, 15, 16)
@@ -151,4 +153,4 @@ def _take_joints(points, index, expected: int, what: str):
             f"points: expected (..., {expected}, D) joints in the {what} order, "
             f"got shape {tuple(points.shape)}"
         )
-    return points[..., np.asarray(index), :]
+    return points[..., np.asarray(index, dtype=np.int32), :]

@@ -59,7 +59,7 @@ def test_fit_logs_every_term_and_evaluates(run):
     records = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines()]
     train = [r for r in records if r["split"] == "train"]
     val = [r for r in records if r["split"] == "val"]
-    assert {*losses.TERMS, "loss", "grad_norm", "pa_mpjpe_mm"} <= set(train[-1])
+    assert {*losses.TERMS, "loss", "grad_norm", "mpjpe_mm", "n_mpjpe_mm"} <= set(train[-1])
     assert [r["step"] for r in val] == [3, 6]
     for key in ("pa_mpjpe_mm", "n_mpjpe_mm", "mpjpe_mm"):
         assert 0.0 < val[-1][key] < 1000.0

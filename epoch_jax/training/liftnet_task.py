@@ -38,7 +38,7 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, flows, losses, metrics, skeleton
+from epoch_jax import camera, cycle, evaluation, flows, losses, metrics, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.models import liftnet
 from epoch_jax.training import precision
@@ -248,8 +248,10 @@ class LiftNetTask:
             "loss": loss,
             **terms,
             "grad_norm": optax.tree.norm(grads),
+            # Batch monitors only; no PA-MPJPE here: batched SVDs inside the step can deadlock
+            # jaxlib 0.10's CPU runtime (evaluation.METRIC_CHUNK) and cost step time.
             "mpjpe_mm": jnp.mean(metrics.mpjpe(y_hat, y3d)),
-            "pa_mpjpe_mm": jnp.mean(metrics.pa_mpjpe(y_hat, y3d)),
+            "n_mpjpe_mm": jnp.mean(metrics.n_mpjpe(y_hat, y3d, scale="frobenius")),
         }
 
     # ------------------------------------------------------------------ eval
@@ -273,7 +275,8 @@ class LiftNetTask:
         return np.concatenate(out)
 
     def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
-        """PA-MPJPE, N-MPJPE (least-squares scale) and root-relative MPJPE in mm (means)."""
+        """PA-MPJPE, N-MPJPE (ElePose norm-ratio scale, as `evaluate.py`; least-squares beside it)
+        and root-relative MPJPE in mm (means)."""
         pred = self.predict_dataset(state, data, int(config.train.eval_batch_size))
         per = _pose_errors(jnp.asarray(pred), jnp.asarray(data["y3d"]))
         return {k: float(np.mean(v)) for k, v in per.items()}
@@ -302,10 +305,9 @@ class LiftNetTask:
         _log.info("LiftNet: wrote %s", Path(workdir) / LIFTED_PNG)
 
 
-@jax.jit
 def _pose_errors(pred: jax.Array, gt: jax.Array) -> dict[str, jax.Array]:
-    return {
-        "pa_mpjpe_mm": metrics.pa_mpjpe(pred, gt),
-        "n_mpjpe_mm": metrics.n_mpjpe(pred, gt),
-        "mpjpe_mm": metrics.mpjpe(pred, gt),
-    }
+    """Per-pose errors in mm with the conventions of `evaluate.py` (one implementation:
+    `evaluation.pose_metrics`, chunked to avoid the jaxlib CPU SVD deadlock it documents)."""
+    per = evaluation.pose_metrics(pred, gt)
+    names = ("pa_mpjpe", "n_mpjpe", "n_mpjpe_lstsq", "mpjpe")
+    return {f"{k}_mm": per[k] for k in names}
