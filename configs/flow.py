@@ -13,6 +13,7 @@ import ml_collections
 
 from epoch_jax import flows
 from epoch_jax.data import pipeline
+from epoch_jax.training import sharding
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
@@ -67,7 +68,12 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.prior.high_quantile = flows.HIGH_QUANTILE
     config.prior.num_samples_png = 12  # sampled and real poses in flow_samples.png
 
+    # Data parallelism over all local devices by default (docs/distributed.md).
+    config.parallel = sharding.default_parallel_config()
+
     if arg == "tiny":
+        # One device: the test suite runs with 8 fake CPU devices on 2 cores.
+        config.parallel.num_devices = 1
         config.data.num_train = 2048
         config.data.num_val = 256
         config.flow.num_steps = 2

@@ -29,6 +29,7 @@ import ml_collections
 
 from epoch_jax import losses
 from epoch_jax.models import liftnet
+from epoch_jax.training import sharding
 
 PAPER_EPOCHS = 100
 PAPER_BATCH = 256
@@ -107,6 +108,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.train.keep_checkpoints = 2
     config.train.eval_batch_size = 1000
 
+    # Data parallelism over all local devices by default (docs/distributed.md).
+    config.parallel = sharding.default_parallel_config()
+
     if arg == "paper":
         config.data.name = "h36m"
         config.model.dim_l = 1024
@@ -129,6 +133,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.data.name = "mocap"
         config.model.bone_length_mm = _CMU_BONE_MM
     elif arg == "tiny":
+        # One device: the test suite runs with 8 fake CPU devices on 2 cores.
+        config.parallel.num_devices = 1
         config.data.num_train = 256
         config.data.num_val = 64
         config.model.dim_l = 32

@@ -10,6 +10,17 @@ Resume order: `WORKDIR/config.json` must name the same model; the state is built
 the uninterrupted run would have used there (the iterator is a pure function of the seed and
 the step) and the same run key, so on a deterministic backend a resumed run is bitwise equal
 to an uninterrupted one. metrics.jsonl records written after that checkpoint are dropped.
+
+Devices and processes (`training/sharding.py`, `training/distributed.py`): `fit` first starts
+multi-process JAX when `config.parallel` or the launcher (SLURM, Open MPI) asks for it, then
+trains data-parallel over a mesh of `config.parallel.num_devices` devices per process (default:
+all local devices; a config without `parallel` gets the defaults). The global batch
+`config.train.batch_size` is split over all of them; each process slices only its own rows
+from the dataset; the state is replicated. Every process runs the same steps, saves and
+restores the checkpoints (orbax coordinates the writes) and evaluates (on its first device);
+only process 0 writes `config.json`, `metrics.jsonl`, the PNGs and the task's artefacts
+(`task.finalize`), and logs progress. Given the same global batch, N processes give the same
+results as one.
 """
 
 from __future__ import annotations
@@ -29,10 +40,11 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 from absl import logging
+from jax.experimental import multihost_utils
 from tqdm.auto import tqdm
 
 from epoch_jax.data.batching import EpochIterator
-from epoch_jax.training import metrics_log, precision
+from epoch_jax.training import distributed, metrics_log, precision, sharding
 from epoch_jax.training.checkpoints import CHECKPOINT_DIR, Checkpointer, abstract_like
 from epoch_jax.training.task import Task
 
@@ -57,8 +69,9 @@ def fit(
 ) -> Any:
     """Train `task` for `config.train.steps` steps in `workdir`; return the final state.
 
-    Reads `config.seed`, `config.dtype` and `config.train.{steps, batch_size, log_every,
-    eval_every, ckpt_every}` (+ optional `keep_checkpoints`, default 3). Logs, evaluates and
+    Reads `config.seed`, `config.dtype`, `config.train.{steps, batch_size, log_every,
+    eval_every, ckpt_every}` (+ optional `keep_checkpoints`, default 3) and the optional
+    `config.parallel` (`sharding.default_parallel_config()`). Logs, evaluates and
     checkpoints at those periods and at the last step; `eval_every=0` / `ckpt_every=0` mean
     "only at the last step". A run that is already at `steps` trains and evaluates nothing
     (its records exist) but still runs `task.finalize`. Writes `WORKDIR/config.json`,
@@ -67,26 +80,40 @@ def fit(
     Args:
       progress: show a tqdm bar; None means "when stderr is a terminal" (process 0 only).
 
+    The returned state is laid out on the training mesh; `task.evaluate` and `task.finalize`
+    receive it on one local device (`DataParallel.local_view`).
+
     Raises:
-      ValueError: the workdir holds a run of another model, or a config field is invalid.
+      ValueError: the workdir holds a run of another model, or a config field is invalid
+        (e.g. a batch size that does not split over the devices).
       NonFiniteLossError: a training metric was NaN/Inf (nothing from that step on is saved).
     """
     hp = _train_settings(config)
+    parallel = sharding.parallel_settings(config)
+    # Before anything touches a JAX backend (jax.distributed.initialize refuses afterwards).
+    distributed.initialize(config)
     dtype = precision.compute_dtype(config.dtype)
-    if jax.process_count() > 1:
-        # Each process would get its own slice of the batch, which the step would need as a
-        # global array (jax.make_array_from_process_local_data); not built yet.
-        raise NotImplementedError("training.loop.fit runs in a single process")
+    dp = sharding.DataParallel.from_config(config)
+    dp.check_batch_size(hp["batch_size"])
     workdir = Path(workdir)
     is_main = jax.process_index() == 0
+    # Every process checks the workdir (so all refuse another model's run, not only one);
+    # process 0 writes.
     if is_main:
         workdir.mkdir(parents=True, exist_ok=True)
-        write_run_config(workdir, task.name, config)
-    logging.info("training %s in %s (compute dtype %s)", task.name, workdir, dtype.name)
+    write_run_config(workdir, task.name, config, write=is_main)
+    _info(
+        "training %s in %s (compute dtype %s) on %s, config.parallel.num_devices=%d",
+        task.name,
+        workdir,
+        dtype.name,
+        dp,
+        parallel.num_devices,
+    )
 
     train, val = task.load_data(config)
     init_key, step_key = jax.random.split(jax.random.key(config.seed))
-    state = _own_copy(task.init_state(config, init_key, train))
+    state = _own_copy(dp.put_state(task.init_state(config, init_key, train)))
 
     with Checkpointer(workdir / CHECKPOINT_DIR, max_to_keep=hp["keep_checkpoints"]) as ckpt:
         if ckpt.latest_step() is not None:
@@ -98,36 +125,50 @@ def fit(
                     f"{task.name!r}: train in another workdir"
                 )
             state = restored.state
-            logging.info("resuming from step %d (%s)", restored.step, ckpt.directory)
+            _info("resuming from step %d (%s)", restored.step, ckpt.directory)
         start = int(state.step)
         writer = metrics_log.MetricsWriter(workdir / metrics_log.METRICS_FILE, enabled=is_main)
         dropped = writer.truncate_after(start)
         if dropped:
-            logging.info("dropped %d metric records newer than step %d", dropped, start)
+            _info("dropped %d metric records newer than step %d", dropped, start)
 
-        iterator = EpochIterator(train, hp["batch_size"], seed=config.seed)
-        run = _Run(task, config, hp, ckpt, writer, val, iterator.steps_per_epoch)
+        index, count = dp.process_slice(hp["batch_size"])
+        iterator = EpochIterator(
+            train, hp["batch_size"], seed=config.seed, process_index=index, process_count=count
+        )
+        run = _Run(task, config, hp, ckpt, writer, val, iterator.steps_per_epoch, dp)
         show = (sys.stderr.isatty() if progress is None else progress) and is_main
         bar = tqdm(total=hp["steps"], initial=start, disable=not show, desc=task.name, unit="step")
         try:
-            state = run.train(state, iterator, start, step_key, bar)
+            state = run.train(state, iterator, start, dp.replicate(step_key), bar)
         finally:
             bar.close()
         final_step = int(state.step)
 
-    task.finalize(state, str(workdir), config, train, val)
+    local_state = dp.local_view(state)  # a collective for sharded leaves: every process
     if is_main:
+        task.finalize(local_state, str(workdir), config, train, val)
         records = metrics_log.read_metrics(workdir / metrics_log.METRICS_FILE)
         metrics_log.plot_loss_curves(records, workdir / metrics_log.LOSS_CURVES_FILE)
-    logging.info("finished %s at step %d", task.name, final_step)
+    if jax.process_count() > 1:
+        # The others wait for process 0's artefacts, so that every process returns with the
+        # run complete on disk.
+        multihost_utils.sync_global_devices(f"epoch_jax fit {task.name} finalized")
+    _info("finished %s at step %d", task.name, final_step)
     return state
+
+
+def _info(msg: str, *args) -> None:
+    """`logging.info` on process 0 only (the others would repeat every line)."""
+    if jax.process_index() == 0:
+        logging.info(msg, *args)
 
 
 class _Run:
     """The mutable bookkeeping of one `fit` call (metric window, timing)."""
 
-    def __init__(self, task, config, hp, ckpt, writer, val, steps_per_epoch):
-        self.task, self.config, self.hp = task, config, hp
+    def __init__(self, task, config, hp, ckpt, writer, val, steps_per_epoch, dp):
+        self.task, self.config, self.hp, self.dp = task, config, hp, dp
         self.ckpt, self.writer, self.val = ckpt, writer, val
         self.steps_per_epoch = steps_per_epoch
         self.pending: list[tuple[int, dict]] = []  # (step, device metrics) not yet checked
@@ -138,17 +179,13 @@ class _Run:
     def train(self, state, iterator, start, key, bar):
         steps = self.hp["steps"]
         if start >= steps:
-            logging.info(
-                "already at step %d (config.train.steps=%d): nothing to train", start, steps
-            )
+            _info("already at step %d (config.train.steps=%d): nothing to train", start, steps)
             return state
-        batches = _prefetch(iterator.iterate_from(start), _PREFETCH)
+        batches = _prefetch(iterator.iterate_from(start), _PREFETCH, self.dp)
         first = _next_batch(batches, start, iterator)
         t0 = time.perf_counter()
-        step_fn = _compile_step(self.task, state, first, key)
-        logging.info(
-            "compiled the %s train step in %.1f s", self.task.name, time.perf_counter() - t0
-        )
+        step_fn = _compile_step(self.task, state, first, key, self.dp)
+        _info("compiled the %s train step in %.1f s", self.task.name, time.perf_counter() - t0)
         mark = time.perf_counter()
         batch = first
         for done in range(start + 1, steps + 1):
@@ -220,7 +257,7 @@ class _Run:
             samples_per_s=self.count * self.hp["batch_size"] / dt,
         )
         self.writer.write(record)
-        logging.info(
+        _info(
             "step %d: %s (%.1f samples/s)",
             step,
             _terms(record),
@@ -239,7 +276,9 @@ class _Run:
         self.ckpt.save(step, state, metadata=meta)
 
     def evaluate(self, state, step: int) -> None:
-        results = self.task.evaluate(state, self.val, self.config)
+        # Every process evaluates (the same numbers, on its first device: no collectives, so
+        # none waits for another), process 0 writes them.
+        results = self.task.evaluate(self.dp.local_view(state), self.val, self.config)
         if not isinstance(results, dict):
             raise TypeError(
                 f"{type(self.task).__name__}.evaluate must return a dict of floats, received "
@@ -249,10 +288,10 @@ class _Run:
         if clash:
             raise ValueError(f"evaluate() returned reserved metric names {clash}")
         bad = [k for k, v in results.items() if isinstance(v, float) and not math.isfinite(v)]
-        if bad:
+        if bad and jax.process_index() == 0:
             logging.warning("validation metrics %s are not finite at step %d", bad, step)
         self.writer.write({"step": step, "split": "val", **results, "wall_time": time.time()})
-        logging.info("step %d val: %s", step, _terms(results))
+        _info("step %d val: %s", step, _terms(results))
 
 
 def _terms(record: dict) -> str:
@@ -262,11 +301,20 @@ def _terms(record: dict) -> str:
     )
 
 
-def _compile_step(task: Task, state, batch, key):
-    """`task.train_step` compiled once (state donated), after checking it keeps the state's
-    structure, shapes and dtypes, and returns scalar metrics with a `loss`."""
-    jitted = jax.jit(task.train_step, donate_argnums=0)
-    compiled = jitted.lower(state, batch, key).compile()
+def _compile_step(task: Task, state, batch, key, dp: sharding.DataParallel):
+    """`task.train_step` compiled once for the mesh (state donated; `dp.jit_train_step`),
+    after checking it keeps the state's structure, shapes and dtypes, and returns scalar
+    metrics with a `loss`."""
+    jitted = dp.jit_train_step(task.train_step, state)
+    try:
+        lowered = jitted.lower(state, batch, key)
+    except ValueError:
+        # Most likely the out_shardings (the input state's structure) do not fit the state the
+        # step returns: say so in this loop's words, else re-raise.
+        out_state, _ = jax.eval_shape(task.train_step, state, batch, key)
+        _check_same_avals(task, state, out_state)
+        raise
+    compiled = lowered.compile()
     out_state, out_metrics = compiled.out_info
     _check_same_avals(task, state, out_state)
     name = type(task).__name__
@@ -332,11 +380,12 @@ def _copy_tree(tree):
     return jax.tree.map(copy, tree)
 
 
-def _prefetch(batches: Iterator, size: int) -> Iterator:
-    """Yield `batches` after `jax.device_put`, `size` ahead of the consumer."""
+def _prefetch(batches: Iterator, size: int, dp: sharding.DataParallel) -> Iterator:
+    """Yield `batches` (this process's rows) as global arrays split over the mesh, `size`
+    ahead of the consumer."""
     queue = collections.deque()
     for batch in batches:
-        queue.append(jax.device_put(batch))
+        queue.append(dp.shard_batch(batch))
         if len(queue) >= size:
             yield queue.popleft()
     while queue:
@@ -384,8 +433,10 @@ def read_run_config(workdir: str | os.PathLike) -> dict | None:
         raise ValueError(f"{path} is not valid JSON ({err}); fix or delete it") from err
 
 
-def write_run_config(workdir: str | os.PathLike, model: str, config) -> None:
-    """Write the resolved config; refuse a workdir that holds a run of another model."""
+def write_run_config(workdir: str | os.PathLike, model: str, config, *, write: bool = True) -> None:
+    """Write the resolved config; refuse a workdir that holds a run of another model.
+
+    `write=False` only checks (processes other than 0)."""
     workdir = Path(workdir)
     new = json.loads(config.to_json_best_effort())
     old = read_run_config(workdir)
@@ -397,8 +448,10 @@ def write_run_config(workdir: str | os.PathLike, model: str, config) -> None:
                 "directory to start over)."
             )
         changed = _changed_fields(old.get("config", {}), new)
-        if changed:
+        if changed and write:
             logging.warning("config changed since the last run in %s: %s", workdir, changed)
+    if not write:
+        return
     tmp = workdir / (CONFIG_FILE + ".tmp")
     tmp.write_text(json.dumps({"model": model, "config": new}, indent=2, sort_keys=True) + "\n")
     tmp.replace(workdir / CONFIG_FILE)
