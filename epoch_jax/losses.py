@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from epoch_jax import flows, normalization, skeleton
+from epoch_jax.rle import rle_loss  # noqa: F401  (L_RLE lives with its flow in rle.py)
 
 MM_PER_M = 1000.0  # 3D terms are in metres, so a 5 cm error costs 0.05
 _EPS = 1e-8
