@@ -166,6 +166,10 @@ def test_liftnet_predictor_passes_the_parameters_as_traced_leaves(cli, tmp_path,
     fake = types.ModuleType("epoch_jax.inference")
     fake.load_liftnet, fake.lift = load_liftnet, lift
     monkeypatch.setitem(sys.modules, "epoch_jax.inference", fake)
+    # `from epoch_jax import inference` reads the package attribute (set by its __init__).
+    import epoch_jax
+
+    monkeypatch.setattr(epoch_jax, "inference", fake, raising=False)
     (tmp_path / "checkpoints" / "100").mkdir(parents=True)
     args = _args(cli, "--dataset=synthetic", f"--workdir={tmp_path}")
     fn, input_keys, meta = cli.load_predictor(args, {"model": "liftnet"})
