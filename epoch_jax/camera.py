@@ -13,6 +13,16 @@ Frames (decided once for the whole library, see README "Conventions"):
 Every function is pure `jnp`, batched over leading dimensions and jit/vmap/grad-able. Camera
 fields broadcast against the pose's leading dimensions: a pose (..., J, 3) goes with camera
 fields (..., 2) / (..., 3, 3), or with an unbatched camera.
+
+Bad inputs (tests/test_bad_inputs.py): wrong shapes, batch shapes that do not broadcast,
+non-numeric / boolean / complex dtypes and a `cam` that is not a `Camera` raise `ValueError` /
+`TypeError` naming the argument. Values are checked where the data enters: `check_values`
+(finite fields, positive `f` and `s`; host arrays, no device sync), which the renderer
+(`data/render.py`) applies to every camera it projects through; `psi_intrinsics` and
+`full_image_to_crop` need positive box sizes when the box is concrete. A `Camera` itself
+accepts any values (it is also a container, e.g. of padding rows), and inside jit nothing is
+value-checked: NaN / inf coordinates propagate to the outputs of exactly those joints, and
+points at or behind the camera are masked as documented in `project` (clamped depth, `in_front`).
 """
 
 from __future__ import annotations
@@ -53,17 +63,26 @@ class Camera:
     def __init__(self, f, c, R, t, s=None):
         # Keep numpy fields as numpy (datasets hold cameras on the host and are sliced into
         # batches there); anything else becomes a jax array.
-        f, c, R, t = (_as_array(a) for a in (f, c, R, t))
+        f, c, R, t = (_as_array(f"Camera.{n}", a) for n, a in zip("fcRt", (f, c, R, t)))
         s = (
             (np.ones_like(f) if isinstance(f, np.ndarray) else jnp.ones_like(f))
             if s is None
-            else _as_array(s)
+            else _as_array("Camera.s", s)
         )
-        _check_last_dims("f", f, (2,))
-        _check_last_dims("c", c, (2,))
-        _check_last_dims("R", R, (3, 3))
-        _check_last_dims("t", t, (3,))
-        _check_last_dims("s", s, (2,))
+        _check_last_dims("Camera.f", f, (2,))
+        _check_last_dims("Camera.c", c, (2,))
+        _check_last_dims("Camera.R", R, (3, 3))
+        _check_last_dims("Camera.t", t, (3,))
+        _check_last_dims("Camera.s", s, (2,))
+        batch = {"f": f.shape[:-1], "c": c.shape[:-1], "R": R.shape[:-2], "t": t.shape[:-1]}
+        batch["s"] = s.shape[:-1]
+        try:
+            np.broadcast_shapes(*batch.values())
+        except ValueError:
+            raise ValueError(
+                "Camera: the fields' batch shapes do not broadcast together, got "
+                + ", ".join(f"{k} {tuple(v)}" for k, v in batch.items())
+            ) from None
         self.f, self.c, self.R, self.t, self.s = f, c, R, t, s
 
     def tree_flatten(self):
@@ -134,10 +153,56 @@ class Camera:
         return f"Camera(batch_shape={self.batch_shape})"
 
 
-def _as_array(a):
-    if isinstance(a, np.ndarray | jax.Array):
-        return a
-    return jnp.asarray(a)
+def _check_dtype(name: str, dtype) -> None:
+    """Real numbers only: a bool, complex, string or object array is a caller's mistake."""
+    dtype = np.dtype(dtype)
+    if dtype == np.bool_ or not (
+        np.issubdtype(dtype, np.integer) or jnp.issubdtype(dtype, jnp.floating)
+    ):
+        raise TypeError(f"{name}: expected a real (float or int) array, got dtype {dtype}")
+
+
+def _as_array(name: str, a):
+    """`a` as an array (numpy stays numpy, see `Camera`), with a real dtype."""
+    if not isinstance(a, np.ndarray | jax.Array):
+        if a is None or isinstance(a, str | bytes):
+            raise TypeError(f"{name}: expected a real (float or int) array, got {a!r}")
+        try:
+            a = jnp.asarray(a)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"{name}: expected a real (float or int) array ({err})") from None
+    _check_dtype(name, a.dtype)
+    return a
+
+
+def check_values(cam: Camera, name: str = "cam") -> Camera:
+    """`cam` if its host (numpy) fields are finite with positive `f` and `s`, else ValueError
+    naming the field. Fields that are jax arrays are not checked (that would sync with the
+    device, and a tracer has no values)."""
+    if not isinstance(cam, Camera):
+        raise TypeError(f"{name}: expected an epoch_jax.Camera, got {type(cam).__name__}")
+    for field in ("f", "c", "R", "t", "s"):
+        a = getattr(cam, field)
+        if not isinstance(a, np.ndarray):
+            continue
+        if not np.isfinite(a).all():
+            raise ValueError(f"{name}.{field}: expected finite values, got {_bad_values(a)}")
+        if field in ("f", "s") and not (a > 0).all():
+            raise ValueError(
+                f"{name}.{field}: expected positive values, got {_bad_values(a, a <= 0)}"
+            )
+    return cam
+
+
+def _bad_values(a: np.ndarray, bad: np.ndarray | None = None) -> str:
+    bad = ~np.isfinite(a) if bad is None else bad
+    shown = np.asarray(a)[np.asarray(bad)].ravel()[:4].tolist()
+    return f"{int(np.sum(bad))} bad entries of shape {a.shape}, e.g. {shown}"
+
+
+def _is_concrete(a) -> bool:
+    """Whether `a` holds values here (not a tracer under jit / vmap / grad)."""
+    return not isinstance(a, jax.core.Tracer)
 
 
 def _check_last_dims(name: str, a: Any, dims: tuple[int, ...]) -> None:
@@ -146,7 +211,7 @@ def _check_last_dims(name: str, a: Any, dims: tuple[int, ...]) -> None:
         return
     if len(shape) < len(dims) or tuple(shape[len(shape) - len(dims) :]) != dims:
         want = "(..., " + ", ".join(map(str, dims)) + ")"
-        raise ValueError(f"Camera.{name}: expected shape {want}, got {tuple(shape)}")
+        raise ValueError(f"{name}: expected shape {want}, got {tuple(shape)}")
 
 
 def _check_points(name: str, points, dim: int) -> None:
@@ -154,17 +219,37 @@ def _check_points(name: str, points, dim: int) -> None:
         raise ValueError(f"{name}: expected shape (..., J, {dim}), got {tuple(points.shape)}")
 
 
+def _points(name: str, points, dim: int) -> jax.Array:
+    """`points` as a jax array of shape (..., J, dim) with a real dtype."""
+    points = jnp.asarray(_as_array(name, points))
+    _check_points(name, points, dim)
+    return points
+
+
+def _check_camera(cam: Any, name: str, batch_shape: tuple[int, ...]) -> None:
+    """`cam` is a `Camera` whose batch shape broadcasts with `name`'s leading dims."""
+    if not isinstance(cam, Camera):
+        raise TypeError(f"cam: expected an epoch_jax.Camera, got {type(cam).__name__}")
+    try:
+        np.broadcast_shapes(cam.batch_shape, tuple(batch_shape))
+    except ValueError:
+        raise ValueError(
+            f"cam, {name}: the camera's batch shape {tuple(cam.batch_shape)} does not "
+            f"broadcast with the leading dimensions {tuple(batch_shape)} of {name}"
+        ) from None
+
+
 def to_camera_frame(points: jax.Array, cam: Camera) -> jax.Array:
     """(..., J, 3) world mm -> (..., J, 3) camera frame mm, `R X + t`."""
-    points = jnp.asarray(points)
-    _check_points("points", points, 3)
+    points = _points("points", points, 3)
+    _check_camera(cam, "points", points.shape[:-2])
     return jnp.einsum("...ij,...nj->...ni", cam.R, points) + cam.t[..., None, :]
 
 
 def from_camera_frame(points_cam: jax.Array, cam: Camera) -> jax.Array:
     """(..., J, 3) camera frame mm -> (..., J, 3) world mm, `R^T (Xc - t)`."""
-    points_cam = jnp.asarray(points_cam)
-    _check_points("points_cam", points_cam, 3)
+    points_cam = _points("points_cam", points_cam, 3)
+    _check_camera(cam, "points_cam", points_cam.shape[:-2])
     return jnp.einsum("...ji,...nj->...ni", cam.R, points_cam - cam.t[..., None, :])
 
 
@@ -193,8 +278,8 @@ def project(points: jax.Array, cam: Camera, min_depth: float = MIN_DEPTH_MM) -> 
 
 def back_project(x2d: jax.Array, depth: jax.Array, cam: Camera) -> jax.Array:
     """Exact inverse of `project` given depth: (..., J, 2) px, (..., J) mm -> (..., J, 3) world."""
-    x2d, depth = jnp.asarray(x2d), jnp.asarray(depth)
-    _check_points("x2d", x2d, 2)
+    x2d, depth = _points("x2d", x2d, 2), jnp.asarray(_as_array("depth", depth))
+    _check_camera(cam, "x2d", x2d.shape[:-2])
     if depth.shape != x2d.shape[:-1]:
         raise ValueError(f"depth: expected shape {tuple(x2d.shape[:-1])}, got {depth.shape}")
     ray = (x2d - cam.c[..., None, :]) / cam.f[..., None, :]
@@ -220,8 +305,10 @@ def weak_back_project(
 
     (..., J, 2) px, (..., J) mm -> (..., J, 3) world mm.
     """
-    x2d, depth = jnp.asarray(x2d), jnp.asarray(depth)
-    _check_points("x2d", x2d, 2)
+    x2d, depth = _points("x2d", x2d, 2), jnp.asarray(_as_array("depth", depth))
+    _check_camera(cam, "x2d", x2d.shape[:-2])
+    if depth.shape != x2d.shape[:-1]:
+        raise ValueError(f"depth: expected shape {tuple(x2d.shape[:-1])}, got {depth.shape}")
     ray = (x2d - cam.c[..., None, :]) / cam.f[..., None, :]
     xc = jnp.concatenate([ray * depth[..., root : root + 1, None], depth[..., None]], axis=-1)
     return from_camera_frame(xc, cam)
@@ -284,8 +371,15 @@ def rotate_about_vertical(points: jax.Array, angle, root: int = skeleton.ROOT) -
     Returns:
       (..., J, 3). Heights (z) and the root are unchanged.
     """
-    points = jnp.asarray(points)
-    _check_points("points", points, 3)
+    points = _points("points", points, 3)
+    angle = jnp.asarray(_as_array("angle", angle))
+    try:
+        np.broadcast_shapes(angle.shape, points.shape[:-2])
+    except ValueError:
+        raise ValueError(
+            f"angle: expected one angle per pose, a shape broadcastable to "
+            f"{tuple(points.shape[:-2])}, got {tuple(angle.shape)}"
+        ) from None
     pivot = points[..., root : root + 1, :]
     rot = rotation_about_vertical(angle)
     return jnp.einsum("...ij,...nj->...ni", rot, points - pivot) + pivot
@@ -315,7 +409,7 @@ def camera_from_gamma(gamma_mean, f, c, s=None) -> Camera:
       A `Camera` on the canonical z-up world whose origin is the pelvis: R = Rx Ry @
       GAMMA_FROM_WORLD (theta_z = 0, R orthogonal by construction), t from `translation_from_depth`.
     """
-    gamma_mean = jnp.asarray(gamma_mean)
+    gamma_mean = jnp.asarray(_as_array("gamma_mean", gamma_mean))
     _check_last_dims("gamma_mean", gamma_mean, (3,))
     R = rotation_xy(gamma_mean[..., 0], gamma_mean[..., 1]) @ jnp.asarray(GAMMA_FROM_WORLD)
     t = translation_from_depth(gamma_mean[..., 2], f, c)
@@ -343,10 +437,16 @@ def psi_intrinsics(image_size, box, crop_size: float = 224.0, mu_h: float = 1.0)
     since LEFT is in full-image pixels, only the box half-size `W_BB / 2` makes the crop camera
     consistent with the full-image camera (a point projects to the same crop pixel either way,
     tests/test_camera.py), so that is what is implemented.
+
+    A concrete box of zero or negative width / height (or a non-positive image size) raises
+    `ValueError`; under jit it cannot be checked and gives inf.
     """
-    image_size, box = jnp.asarray(image_size), jnp.asarray(box)
+    image_size = jnp.asarray(_as_array("image_size", image_size))
+    box = jnp.asarray(_as_array("box", box))
     _check_last_dims("image_size", image_size, (2,))
     _check_last_dims("box", box, (4,))
+    _check_positive("image_size", image_size)
+    _check_box_size(box)
     corner, size = box[..., :2], box[..., 2:]
     s = crop_size / (size * mu_h)
     focal = jnp.sqrt(jnp.sum(image_size**2, axis=-1, keepdims=True))
@@ -356,7 +456,34 @@ def psi_intrinsics(image_size, box, crop_size: float = 224.0, mu_h: float = 1.0)
 
 
 def full_image_to_crop(x2d, box, crop_size: float = 224.0, mu_h: float = 1.0):
-    """(..., J, 2) full-image px -> crop-centred scaled coordinates of `psi_intrinsics`."""
-    box = jnp.asarray(box)
+    """(..., J, 2) full-image px, (..., 4) box -> crop-centred scaled coordinates of
+    `psi_intrinsics`. A concrete box of zero or negative size raises `ValueError`."""
+    x2d = _points("x2d", x2d, 2)
+    box = jnp.asarray(_as_array("box", box))
+    _check_last_dims("box", box, (4,))
+    _check_box_size(box)
     corner, size = box[..., None, :2], box[..., None, 2:]
-    return (jnp.asarray(x2d) - corner - size / 2.0) * crop_size / (size * mu_h)
+    return (x2d - corner - size / 2.0) * crop_size / (size * mu_h)
+
+
+def _check_positive(name: str, a: jax.Array) -> None:
+    if _is_concrete(a):
+        values = np.asarray(a)
+        if not (values > 0).all():  # NaN fails too
+            raise ValueError(
+                f"{name}: expected positive values, got {_bad_values(values, ~(values > 0))}"
+            )
+
+
+def _check_box_size(box: jax.Array) -> None:
+    """Width and height of (..., 4) (left, top, width, height) boxes > 0, when concrete."""
+    if _is_concrete(box):
+        size = np.asarray(box)[..., 2:]
+        bad = ~(size > 0).all(axis=-1)
+        if bad.any():
+            shown = np.asarray(box)[bad][:3].tolist()
+            raise ValueError(
+                f"box: expected (left, top, width, height) with width, height > 0; "
+                f"{int(bad.sum())} of {bad.size} boxes have a zero, negative or NaN size, "
+                f"e.g. {shown}"
+            )

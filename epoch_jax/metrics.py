@@ -36,6 +36,12 @@ Defaults and conventions:
 - `auc` is the mean of PCK over the thresholds 0, 5, ..., 150 mm (ElePose's
   ``linspace(0, 150, 31)``, strict <), in percent.
 
+Non-finite inputs: a pose with a NaN or inf coordinate in `pred` or `gt` gets a NaN from every
+metric (PCK and AUC included), never a finite, possibly perfect, value; `jnp.nanmean` over a
+batch skips such poses knowingly. Bad arguments (shapes, joint counts, batch dimensions that
+do not broadcast, bool / complex / string dtypes, option names, joint indices, thresholds)
+raise `ValueError` / `TypeError` naming the argument (tests/test_bad_inputs.py).
+
 Numerics: scale factors and Procrustes work on centred coordinates (no re-adding of a ~1 m
 translation before the final difference), and the SVD runs on the cross-covariance of the
 Frobenius-normalised poses so it is well scaled in float32. Agreement with a float64 numpy
@@ -65,8 +71,22 @@ SCALE_MODES = ("lstsq", "frobenius")
 
 
 # ----------------------------------------------------------------------------- validation
+def _as_real_array(name: str, a) -> jax.Array:
+    if a is None or isinstance(a, str | bytes):
+        raise TypeError(f"{name}: expected a real (float or int) array, got {a!r}")
+    try:
+        a = jnp.asarray(a)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name}: expected a real (float or int) array ({err})") from None
+    if a.dtype == jnp.bool_ or not (
+        jnp.issubdtype(a.dtype, jnp.integer) or jnp.issubdtype(a.dtype, jnp.floating)
+    ):
+        raise TypeError(f"{name}: expected a real (float or int) array, got dtype {a.dtype}")
+    return a
+
+
 def _check_inputs(pred, gt) -> tuple[jax.Array, jax.Array]:
-    pred, gt = jnp.asarray(pred), jnp.asarray(gt)
+    pred, gt = _as_real_array("pred", pred), _as_real_array("gt", gt)
     for name, a in (("pred", pred), ("gt", gt)):
         if a.ndim < 2 or a.shape[-1] != 3:
             raise ValueError(
@@ -230,10 +250,27 @@ def per_joint_error(
 
 def _safe_norm(x: jax.Array) -> jax.Array:
     """(..., 3) -> (...) Euclidean norm whose gradient is 0, not NaN, at 0 (the root joint's
-    error after root-centring is exactly 0, which would poison a loss built on a metric)."""
+    error after root-centring is exactly 0, which would poison a loss built on a metric).
+    NaN stays NaN (a NaN error must not read as a perfect 0)."""
     sq = jnp.sum(x * x, axis=-1)
     ok = sq > 0
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    # Where sq is 0 this returns sq itself (0, gradient 0); where it is NaN, NaN.
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), sq)
+
+
+def _nan_where_nonfinite(value: jax.Array, err: jax.Array) -> jax.Array:
+    """`value` (...), NaN for the poses whose per-joint errors `err` (..., J) are not all
+    finite (a NaN / inf coordinate): counting them as wrong joints would hide them."""
+    return jnp.where(jnp.isfinite(err).all(axis=-1), value, jnp.nan)
+
+
+def _check_threshold(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        if isinstance(value, jax.Array | np.ndarray):
+            return  # an array (possibly traced): the caller's business
+        raise TypeError(f"{name}: expected a number of mm, got {value!r}")
+    if not value >= 0:
+        raise ValueError(f"{name}: expected a threshold >= 0 mm, got {value}")
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -304,8 +341,10 @@ def pck(
     A joint is correct when its error after root-centring (and, with `scale` ``"lstsq"`` or
     ``"frobenius"``, scale normalisation: N-PCK) is strictly below `threshold` mm.
     """
+    _check_threshold("threshold", threshold)
     err = _pck_errors(pred, gt, scale, root, joints)
-    return 100.0 * jnp.mean((err < threshold).astype(err.dtype), axis=-1)
+    value = 100.0 * jnp.mean((err < threshold).astype(err.dtype), axis=-1)
+    return _nan_where_nonfinite(value, err)
 
 
 def auc(
@@ -318,11 +357,14 @@ def auc(
     joints: Sequence[int] | None = None,
 ) -> jax.Array:
     """Area under the PCK curve: the mean of `pck` over `thresholds` (T,) mm, (...) in [0, 100]."""
-    thresholds = jnp.asarray(thresholds)
+    thresholds = _as_real_array("thresholds", thresholds)
     if thresholds.ndim != 1 or thresholds.shape[0] == 0:
         raise ValueError(
             f"thresholds: expected a non-empty 1-D array, got shape {tuple(thresholds.shape)}"
         )
+    if not isinstance(thresholds, jax.core.Tracer) and not bool(jnp.all(thresholds >= 0)):
+        raise ValueError(f"thresholds: expected values >= 0 mm, got {np.asarray(thresholds)}")
     err = _pck_errors(pred, gt, scale, root, joints)
     correct = err[..., None, :] < thresholds.astype(err.dtype)[:, None]  # (..., T, J')
-    return 100.0 * jnp.mean(correct.astype(err.dtype), axis=(-2, -1))
+    value = 100.0 * jnp.mean(correct.astype(err.dtype), axis=(-2, -1))
+    return _nan_where_nonfinite(value, err)

@@ -81,13 +81,13 @@ class EpochIterator:
             )
         if process_count > 1 and not drop_last:
             raise ValueError("drop_last: must be True with several processes (equal batches)")
+        if self.num_examples == 0:
+            raise ValueError("data: the dataset is empty (0 examples)")
         if drop_last and self.num_examples < batch_size:
             raise ValueError(
                 f"batch_size: {batch_size} exceeds the dataset's {self.num_examples} examples "
                 "with drop_last=True (no complete batch)"
             )
-        if self.num_examples == 0:
-            raise ValueError("data: the dataset is empty")
         self.data = data
         self.batch_size = int(batch_size)
         self.local_batch_size = self.batch_size // process_count

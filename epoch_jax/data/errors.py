@@ -101,4 +101,5 @@ def check_shape(array: np.ndarray, expected: Sequence[int | None], path, field: 
 
 def nonfinite_frames(poses: np.ndarray) -> np.ndarray:
     """(N, J, D) -> (N,) bool: frames with at least one NaN / inf coordinate."""
-    return ~np.isfinite(poses).reshape(poses.shape[0], -1).all(axis=1)
+    # all() over the trailing axes, not reshape(N, -1): that fails for N = 0.
+    return ~np.isfinite(poses).all(axis=tuple(range(1, np.ndim(poses))))

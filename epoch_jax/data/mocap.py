@@ -189,7 +189,7 @@ def load_npz(
         raise DatasetFormatError(
             path,
             "seq_start/seq_len",
-            f"sequence {bad} ({per_seq['seq_name'][bad]!r}) spans frames "
+            f"sequence {bad} ({str(per_seq['seq_name'][bad])!r}) spans frames "
             f"[{seq_start[bad]}, {seq_start[bad] + seq_len[bad]}) outside poses' {n} frames",
         )
     order = np.argsort(seq_start, kind="stable")
@@ -200,8 +200,8 @@ def load_npz(
         raise DatasetFormatError(
             path,
             "seq_start/seq_len",
-            f"sequences {a} ({per_seq['seq_name'][a]!r}) and {b} ({per_seq['seq_name'][b]!r}) "
-            "overlap",
+            f"sequences {a} ({str(per_seq['seq_name'][a])!r}) and {b} "
+            f"({str(per_seq['seq_name'][b])!r}) overlap",
         )
 
     if split is None:
@@ -226,8 +226,8 @@ def load_npz(
                     path,
                     "poses",
                     f"{int(bad.sum())} frame(s) with NaN/inf coordinates in sequence {i} "
-                    f"({per_seq['seq_name'][i]!r}), first at frame {int(np.argmax(bad))} of the "
-                    "sequence (pass nan_policy='drop' to drop and count them)",
+                    f"({str(per_seq['seq_name'][i])!r}), first at frame {int(np.argmax(bad))} of "
+                    "the sequence (pass nan_policy='drop' to drop and count them)",
                 )
             dropped_nan += int(bad.sum())
             frames = frames[~bad]

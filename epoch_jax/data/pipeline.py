@@ -186,6 +186,10 @@ def _log_drops(name: str, split: str, drops: Mapping[str, int] | None) -> None:
         )
 
 
+def _path_note(cfg: dict) -> str:
+    return f", path {cfg['path']!r}" if cfg.get("path") else ""
+
+
 def make_lifting_data(config_data, split: str, *, return_report: bool = False):
     """Host numpy lifting data for one split (see the module docstring for the keys).
 
@@ -197,6 +201,10 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
         dropped by reason (they are also logged as a warning).
     Returns:
       data, or (data, report).
+    Raises:
+      ValueError: an unknown `config_data.name`, a bad field, or an empty result (no
+        pose-camera pair left: an empty split, or every pair dropped).
+      data.errors.DatasetNotFoundError / DatasetFormatError: from the dataset loaders.
     """
     cfg = resolve_config(config_data)
     name = cfg["name"]
@@ -215,6 +223,11 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
         key = f"num_{split}"
         if cfg.get(key) is None:
             raise ValueError(f"config.data.{key}: no synthetic pose count for split {split!r}")
+        count = cfg[key]
+        if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
+            raise ValueError(
+                f"config.data.{key}: expected a number of synthetic poses >= 1, got {count!r}"
+            )
         syn = cfg["synthetic"]
         poses = synthetic.sample_poses(
             seed * 1000 + sid,
@@ -249,5 +262,13 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
     if not isinstance(data.get("cam"), Camera):
         raise TypeError(f"{name} loader: expected data['cam'] to be a Camera")
     _log_drops(name, split, drops)
+    if int(np.shape(data["x2d"])[0]) == 0:
+        # Fail here, naming the dataset, rather than in the batching or the evaluation.
+        raise ValueError(
+            f"config.data: the {split!r} split of {name!r} (dataset split "
+            f"{dataset_split(cfg, split)!r}{_path_note(cfg)}) has no pose-camera pairs: "
+            f"{num_poses} poses, drops {drops}. Check config.data.path / .split / the camera "
+            "rig, or set config.data.val_split='' to train without a validation set."
+        )
     report = {"dataset": name, "split": split, "num_poses": num_poses, "drops": drops}
     return (data, report) if return_report else data

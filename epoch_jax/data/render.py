@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from epoch_jax import skeleton
+from epoch_jax import camera, skeleton
 from epoch_jax.camera import MIN_DEPTH_MM, Camera
 
 DROP_REASONS: tuple[str, ...] = ("nan", "behind_camera", "outside_image")
@@ -94,6 +94,7 @@ def render(
     if poses.ndim != 3 or poses.shape[-1] != 3:
         raise ValueError(f"poses: expected shape (N, J, 3), got {poses.shape}")
     n = poses.shape[0]
+    camera.check_values(cams, "cams")  # a zero focal length would render garbage, silently
     shape = _batch_shape(cams)
     if len(shape) != 1:
         raise ValueError(f"cams: expected a Camera with batch shape (C,) or (N,), got {shape}")
@@ -121,14 +122,14 @@ def render(
         frame = np.tile(np.arange(n), c)
         cam_index = np.repeat(np.arange(c), n)
         uv, z = project_numpy(poses[None], Camera(**{k: v[:, None] for k, v in fields.items()}))
-        uv, z = uv.reshape(c * n, *uv.shape[2:]), z.reshape(c * n, -1)
+        uv, z = uv.reshape(c * n, *uv.shape[2:]), z.reshape(c * n, poses.shape[1])
     else:
         frame = np.arange(n)
         cam_index = np.arange(n)
         uv, z = project_numpy(poses, Camera(**fields))
     pair_size = size[cam_index]
 
-    nan = ~np.isfinite(poses).reshape(n, -1).all(axis=1)[frame]
+    nan = ~np.isfinite(poses).all(axis=(1, 2))[frame]
     behind = ~nan & np.any(~(z > min_depth), axis=-1)
     with np.errstate(invalid="ignore"):
         inside = ((uv >= -margin_px) & (uv <= pair_size[:, None, :] + margin_px)).all(axis=(-1, -2))

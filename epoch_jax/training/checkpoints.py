@@ -8,10 +8,19 @@ and `tx`). A checkpoint that fails to load or whose checksums differ (a truncate
 file, a crash while a disk was failing) is reported with a `CorruptCheckpointWarning`, the
 previous one is used, and the bad step directory is moved to `DIRECTORY_corrupt/` so the run
 can save that step again.
+
+A process killed while orbax writes a step leaves `<step>.orbax-checkpoint-tmp` (never a
+half-written `<step>`: the directory is renamed into place once complete), which the step
+listing ignores and the next save of that step replaces; `cleanup_tmp=True` also removes
+leftovers of steps that are never saved again. A write that fails (a full disk, a lost mount)
+raises `CheckpointWriteError` naming the directory, from `save` (orbax finishes one save
+before it starts the next), `wait` or `close`; the steps saved before it stay usable
+(RELIABILITY.md, benchmarks/kill_resume.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import warnings
@@ -32,6 +41,10 @@ class CorruptCheckpointWarning(UserWarning):
 
 class CheckpointError(RuntimeError):
     """No checkpoint in the directory could be restored."""
+
+
+class CheckpointWriteError(CheckpointError):
+    """Writing a checkpoint failed (e.g. no space left); earlier checkpoints are intact."""
 
 
 class Restored(NamedTuple):
@@ -88,7 +101,11 @@ class Checkpointer:
         *,
         max_to_keep: int = DEFAULT_MAX_TO_KEEP,
         async_save: bool = True,
+        cleanup_tmp: bool = False,
     ):
+        """`cleanup_tmp`: delete unfinished step directories (`*.orbax-checkpoint-tmp`, left
+        by a killed writer) on opening. Only for the one process that writes this directory
+        (the training run): another's in-flight save would be deleted."""
         if max_to_keep < 1:
             raise ValueError(f"max_to_keep must be >= 1, received {max_to_keep}")
         self.directory = Path(directory).resolve()
@@ -97,6 +114,7 @@ class Checkpointer:
             preservation_policy=policies.LatestN(max_to_keep),
             enable_async_checkpointing=async_save,
             create=True,
+            cleanup_tmp_directories=cleanup_tmp,
         )
         self._manager = ocp.CheckpointManager(
             self.directory, options=options, item_names=("state", "meta")
@@ -129,12 +147,13 @@ class Checkpointer:
             "checksums": state_checksums(state),
             "metadata": dict(metadata or {}),
         }
-        saved = self._manager.save(
-            int(step),
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)
-            ),
-        )
+        with self._write_errors(f"saving step {step}"):
+            saved = self._manager.save(
+                int(step),
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)
+                ),
+            )
         if not saved:
             raise RuntimeError(f"orbax declined to save step {step} in {self.directory}")
 
@@ -225,15 +244,51 @@ class Checkpointer:
         self._manager.reload()
 
     def wait(self) -> None:
-        """Block until pending asynchronous saves are on disk."""
-        self._manager.wait_until_finished()
+        """Block until pending asynchronous saves are on disk (`CheckpointWriteError` if one
+        failed)."""
+        with self._write_errors("finishing a save"):
+            self._manager.wait_until_finished()
 
     def close(self) -> None:
         """Finish pending saves and release the manager."""
-        self._manager.wait_until_finished()
+        try:
+            self.wait()
+        except BaseException:
+            with contextlib.suppress(Exception):  # keep the write error, not a close error
+                self._manager.close()
+            raise
         self._manager.close()
 
+    @contextlib.contextmanager
+    def _write_errors(self, what: str):
+        """Re-raise a failed (possibly earlier, asynchronous) write as `CheckpointWriteError`
+        in this module's words; orbax's own report is chained."""
+        try:
+            yield
+        except CheckpointError:
+            raise
+        except Exception as err:
+            # The step directories on disk: the manager may be in no state to answer.
+            complete = sorted(int(p.name) for p in self.directory.iterdir() if p.name.isdigit())
+            resume = (
+                f"the complete checkpoints are {complete}; once there is room, rerunning the "
+                f"same command resumes from step {complete[-1]}"
+                if complete
+                else "no checkpoint is complete; once there is room, a rerun starts over"
+            )
+            raise CheckpointWriteError(
+                f"writing a checkpoint in {self.directory} failed while {what} "
+                f"({type(err).__name__}: {_first_line(err)}). Is the disk full? {resume}."
+            ) from err
 
-def _first_line(err: Exception) -> str:
+
+def _first_line(err: Exception, limit: int = 300) -> str:
+    """The first line of an error, its middle elided past `limit` characters (tensorstore
+    puts the OS error, e.g. "File too large", at the end of a long line)."""
     text = str(err).strip()
-    return text.splitlines()[0][:300] if text else repr(err)
+    if not text:
+        return repr(err)
+    line = text.splitlines()[0]
+    if len(line) <= limit:
+        return line
+    return line[: limit // 2] + " ... " + line[-(limit // 2) :]
