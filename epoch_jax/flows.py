@@ -388,8 +388,10 @@ def log_prob(params: Params, x: jax.Array) -> jax.Array:
 
 def sample(params: Params, key: jax.Array, n: int, temperature: float = 1.0) -> jax.Array:
     """n samples (n, D): ``inverse(temperature * N(0, I))``; temperature 1 samples the model."""
+    if not isinstance(n, int | np.integer) or n < 0:
+        raise ValueError(f"n: expected a number of samples >= 0, got {n!r}")
     dim = flow_dim(params)
-    z = temperature * jax.random.normal(key, (n, dim), jnp.float32)
+    z = temperature * jax.random.normal(key, (int(n), dim), jnp.float32)
     return inverse(params, z)[0]
 
 

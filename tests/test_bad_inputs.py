@@ -1039,16 +1039,6 @@ def test_lift_rejects_bad_poses_and_params(liftnet_params):
     assert np.isnan(out).all()  # a NaN pose lifts to NaN, not to a plausible pose
 
 
-_LIFTNET_CAM = (
-    "epoch_jax/models/liftnet.py::lift reads cam.batch_shape without checking the camera: "
-    "a non-Camera gives AttributeError from inside liftnet.py and a camera batch that does "
-    "not broadcast with the poses' gives 'Incompatible shapes for broadcasting' from "
-    "jax/_src/lax. Fix: check isinstance(cam, Camera) and np.broadcast_shapes(cam.batch_shape, "
-    "x2d.shape[:-2]) first, raising TypeError / ValueError naming `cam` (as camera.py does)."
-)
-
-
-@pytest.mark.xfail(strict=True, reason=_LIFTNET_CAM)
 def test_lift_rejects_a_missing_camera(liftnet_params):
     from epoch_jax import inference
 
@@ -1056,7 +1046,6 @@ def test_lift_rejects_a_missing_camera(liftnet_params):
         inference.lift(_X2D, None, liftnet_params)
 
 
-@pytest.mark.xfail(strict=True, reason=_LIFTNET_CAM)
 def test_lift_rejects_a_camera_batch_of_another_size(liftnet_params):
     from epoch_jax import inference
 
@@ -1065,12 +1054,6 @@ def test_lift_rejects_a_camera_batch_of_another_size(liftnet_params):
     assert _raised_by_us(info.value)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="epoch_jax/flows.py::sample passes a negative n to jax.random.normal, which fails "
-    "deep in MLIR ('invalid tensor dimension size'). Fix: raise ValueError('n: expected a "
-    "number of samples >= 0, got ...') before drawing.",
-)
 def test_flow_sample_rejects_a_negative_count():
     from epoch_jax import flows
 
