@@ -73,6 +73,10 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues, config_dir: Path
         ) from err
     if len(rest) > 1:
         raise flags.Error(f"unexpected positional arguments: {rest[1:]}")
+    # ml_collections defers a missing or broken config file's error to the first field access.
+    config_arg = flag_values["config"].config_filename
+    if config_arg and not Path(config_arg.split(":", 1)[0]).is_file():
+        raise flags.Error(f"--config: no such config file {config_arg.split(':', 1)[0]!r}")
     workdir = flag_values.workdir
     return model, workdir, flag_values.config
 

@@ -805,18 +805,7 @@ def _parse(train_script, *args):
         (["--model=flow", "--config.flow.hiden=64"], r'Did you mean "hidden"'),
         (["--model=flow", "--config.optim.lr=fast"], r"lr"),
         (["--model=flow", "--config=configs/flow.py:huge"], r"unknown preset 'huge'"),
-        pytest.param(
-            ["--model=flow", "--config=configs/nope.py"],
-            r"nope\.py",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="train.py::parse_flags: a --config file that does not exist parses; "
-                "ml_collections defers the OSError to the first field access, deep inside "
-                "loop.fit ('Configuration is not available because of an earlier failure to "
-                "load'). Fix: check that the file part of --config exists (or read "
-                "flag_values['config'].value inside the try) and raise flags.Error naming it.",
-            ),
-        ),
+        (["--model=flow", "--config=configs/nope.py"], r"nope\.py"),
         (["--model=flows"], r"unknown --model=flows: choose one of flow, liftnet, regnet"),
         (["--model=flow", "extra"], r"unexpected positional arguments: \['extra'\]"),
     ],
