@@ -175,14 +175,6 @@ def test_leftover_temporary_step_directories(tmp_path, cleanup):
     assert (directory / "1").is_dir()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="epoch_jax/training/metrics_log.py: a torn last line of metrics.jsonl (the append "
-    "that a full disk cut short; the run stops before the checkpoint of that step, so the "
-    "record is always newer than every checkpoint) makes every resume fail in read_metrics "
-    "('is not a JSON object'). Fix: MetricsWriter.truncate_after drops an unparsable *last* "
-    "line (without a trailing newline) with a warning; a bad line elsewhere still raises.",
-)
 def test_resume_drops_a_torn_last_metrics_line(tmp_path):
     from epoch_jax.training import metrics_log
 
@@ -192,7 +184,8 @@ def test_resume_drops_a_torn_last_metrics_line(tmp_path):
         writer.write({"step": step, "split": "train", "loss": 0.5})
     with path.open("a") as f:
         f.write('{"step": 4, "split": "tr')  # ENOSPC in the middle of the append
-    assert writer.truncate_after(3) == 1
+    with pytest.warns(UserWarning, match="torn last line"):
+        assert writer.truncate_after(3) == 1
     assert [r["step"] for r in metrics_log.read_metrics(path)] == [1, 2, 3]
 
 

@@ -13,6 +13,7 @@ import json
 import math
 import numbers
 import os
+import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -59,8 +60,24 @@ class MetricsWriter:
         from, so the log matches an uninterrupted run). Returns how many were dropped."""
         if not self.enabled or not self.path.exists():
             return 0
+        text = self.path.read_text()
+        torn = 0
+        if text and not text.endswith("\n"):
+            # The last append was cut short (a full disk, a kill): that record is newer than
+            # every checkpoint, so it is dropped like the other records of the lost steps.
+            # A bad line anywhere else still fails in read_metrics.
+            head, _, tail = text.rpartition("\n")
+            try:
+                json.loads(tail)
+            except ValueError:
+                warnings.warn(f"{self.path}: dropping a torn last line {tail[:60]!r}", stacklevel=2)
+                self.path.write_text(head + "\n" if head else "")
+                torn = 1
         records = read_metrics(self.path)
         kept = [r for r in records if r.get("step", 0) <= step]
+        if torn:
+            self.path.write_text("".join(json.dumps(r, allow_nan=False) + "\n" for r in kept))
+            return len(records) - len(kept) + torn
         if len(kept) != len(records):
             tmp = self.path.with_suffix(".jsonl.tmp")
             tmp.write_text("".join(json.dumps(r, allow_nan=False) + "\n" for r in kept))
