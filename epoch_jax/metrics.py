@@ -59,7 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from epoch_jax import skeleton
+from epoch_jax import normalization, skeleton
 
 # PCK threshold in mm (MPI-INF-3DHP protocol, Mehta et al. 2017; ElePose).
 PCK_THRESHOLD_MM = 150.0
@@ -71,22 +71,8 @@ SCALE_MODES = ("lstsq", "frobenius")
 
 
 # ----------------------------------------------------------------------------- validation
-def _as_real_array(name: str, a) -> jax.Array:
-    if a is None or isinstance(a, str | bytes):
-        raise TypeError(f"{name}: expected a real (float or int) array, got {a!r}")
-    try:
-        a = jnp.asarray(a)
-    except (TypeError, ValueError) as err:
-        raise TypeError(f"{name}: expected a real (float or int) array ({err})") from None
-    if a.dtype == jnp.bool_ or not (
-        jnp.issubdtype(a.dtype, jnp.integer) or jnp.issubdtype(a.dtype, jnp.floating)
-    ):
-        raise TypeError(f"{name}: expected a real (float or int) array, got dtype {a.dtype}")
-    return a
-
-
 def _check_inputs(pred, gt) -> tuple[jax.Array, jax.Array]:
-    pred, gt = _as_real_array("pred", pred), _as_real_array("gt", gt)
+    pred, gt = normalization.as_real_array("pred", pred), normalization.as_real_array("gt", gt)
     for name, a in (("pred", pred), ("gt", gt)):
         if a.ndim < 2 or a.shape[-1] != 3:
             raise ValueError(
@@ -357,7 +343,7 @@ def auc(
     joints: Sequence[int] | None = None,
 ) -> jax.Array:
     """Area under the PCK curve: the mean of `pck` over `thresholds` (T,) mm, (...) in [0, 100]."""
-    thresholds = _as_real_array("thresholds", thresholds)
+    thresholds = normalization.as_real_array("thresholds", thresholds)
     if thresholds.ndim != 1 or thresholds.shape[0] == 0:
         raise ValueError(
             f"thresholds: expected a non-empty 1-D array, got shape {tuple(thresholds.shape)}"

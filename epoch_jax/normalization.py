@@ -27,18 +27,24 @@ from epoch_jax import skeleton
 _EPS = 1e-6
 
 
-def _as_points(name: str, x, dim: int = 2, min_joints: int = 1) -> jax.Array:
-    """`x` as a jax array of shape (..., J, dim), J >= min_joints, with a real dtype."""
-    if x is None or isinstance(x, str | bytes):
-        raise TypeError(f"{name}: expected a real (float or int) array, got {x!r}")
+def as_real_array(name: str, a) -> jax.Array:
+    """`a` as a jax array with a real (integer or floating, not bool) dtype, else TypeError."""
+    if a is None or isinstance(a, str | bytes):
+        raise TypeError(f"{name}: expected a real (float or int) array, got {a!r}")
     try:
-        x = jnp.asarray(x)
+        a = jnp.asarray(a)
     except (TypeError, ValueError) as err:
         raise TypeError(f"{name}: expected a real (float or int) array ({err})") from None
-    if x.dtype == jnp.bool_ or not (
-        jnp.issubdtype(x.dtype, jnp.integer) or jnp.issubdtype(x.dtype, jnp.floating)
+    if a.dtype == jnp.bool_ or not (
+        jnp.issubdtype(a.dtype, jnp.integer) or jnp.issubdtype(a.dtype, jnp.floating)
     ):
-        raise TypeError(f"{name}: expected a real (float or int) array, got dtype {x.dtype}")
+        raise TypeError(f"{name}: expected a real (float or int) array, got dtype {a.dtype}")
+    return a
+
+
+def _as_points(name: str, x, dim: int = 2, min_joints: int = 1) -> jax.Array:
+    """`x` as a jax array of shape (..., J, dim), J >= min_joints, with a real dtype."""
+    x = as_real_array(name, x)
     if x.ndim < 2 or x.shape[-1] != dim:
         raise ValueError(f"{name}: expected shape (..., J, {dim}), got {tuple(x.shape)}")
     if x.shape[-2] < min_joints:
