@@ -42,7 +42,7 @@ from epoch_jax import camera, cycle, evaluation, flows, losses, metrics, skeleto
 from epoch_jax.camera import Camera
 from epoch_jax.models import liftnet
 from epoch_jax.training import precision
-from epoch_jax.training.flow_task import make_optimizer
+from epoch_jax.training.flow_task import make_optimizer, quick_flow_prior
 from epoch_jax.training.state import TrainState
 
 LIFTED_PNG = "liftnet_lifted.png"
@@ -122,14 +122,6 @@ def _check_flow_dim(prior: dict, source: str) -> None:
             f"{source}: expected a flow over {2 * skeleton.NUM_JOINTS} values (17 joints x 2), "
             f"got {dim}"
         )
-
-
-def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigDict) -> dict:
-    """A small stand-in flow prior fitted in memory (see the module docstring)."""
-    # RegNet's task has the implementation (imported on use: it pulls in RegNet's modules).
-    from epoch_jax.training import regnet_task
-
-    return regnet_task.quick_flow_prior(x2d, key, fc)
 
 
 class LiftNetTask:

@@ -53,7 +53,7 @@ import optax
 from epoch_jax import camera, cycle, flows, losses, metrics, rle, skeleton
 from epoch_jax.data import images as image_data
 from epoch_jax.models import regnet
-from epoch_jax.training.flow_task import make_optimizer
+from epoch_jax.training.flow_task import make_optimizer, quick_flow_prior
 from epoch_jax.training.state import TrainState
 
 PREDICTIONS_PNG = "regnet_predictions.png"
@@ -127,48 +127,6 @@ def camera_metrics(out: regnet.RegNetOutputs, cam_gt, y3d: jax.Array) -> dict[st
             jnp.einsum("...ij,...nj->...ni", r_gt, y_rel),
         ),
     }
-
-
-def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigDict) -> dict:
-    """A small Glow prior fitted in memory on 2D poses (`training.flow_task.FlowTask`)."""
-    from epoch_jax.training.flow_task import FlowTask
-
-    x2d = np.asarray(x2d, np.float32)
-    steps = int(fc.quick_steps)
-    cfg = ml_collections.ConfigDict(
-        {
-            "flow": {
-                "dim": flows.DEFAULT_DIM,
-                "num_steps": int(fc.quick_num_steps),
-                "hidden": int(fc.quick_hidden),
-                "noise_std": float(fc.noise_std),
-                "init_batch": min(4096, x2d.shape[0]),
-            },
-            "optim": {
-                "lr": float(fc.quick_lr),
-                "warmup_steps": max(1, steps // 10),
-                "end_lr_factor": 0.01,
-                "weight_decay": 1e-5,
-                "grad_clip": 10.0,
-            },
-            "train": {"steps": steps, "eval_batch_size": 4096},
-            "prior": {"low_quantile": flows.LOW_QUANTILE, "high_quantile": flows.HIGH_QUANTILE},
-        }
-    )
-    task = FlowTask()
-    k_init, k_step, k_batch = jax.random.split(key, 3)
-    state = task.init_state(cfg, k_init, {"x2d": x2d})
-    step = jax.jit(task.train_step)
-    rng = np.random.default_rng(np.asarray(jax.random.key_data(k_batch)).ravel().tolist())
-    batch = min(int(fc.quick_batch_size), x2d.shape[0])
-    for _ in range(steps):
-        state, m = step(state, {"x2d": x2d[rng.integers(0, x2d.shape[0], batch)]}, k_step)
-    prior = task.make_prior(state, {"x2d": x2d}, cfg)
-    _log.info(
-        "quick flow prior: %d steps, last NLL %.3f, (low, span) = (%.3f, %.3f)",
-        steps, float(m["loss"]) if steps else float("nan"), prior["low"], prior["span"],
-    )  # fmt: skip
-    return prior
 
 
 class RegNetTask:
