@@ -13,8 +13,17 @@ negligible in cost: our depth parametrisation (`models/liftnet.py`), the bone-ra
 monitoring metrics (batch MPJPE / PA-MPJPE).
 
 Prints one JSON line: samples_per_s, ms_per_step (mean over `--steps` timed steps after
-`--warmup` untimed ones), compile_s (lower + compile of the step), device, dtype, the final
-loss, and the machine's load while timing (other processes' CPU share, as the reference does).
+`--warmup` untimed ones), compile_s (lower + compile of the step), gflop_per_step (XLA's cost
+analysis of the compiled step) and the achieved GFLOP/s, device, dtype, the final loss, and the
+machine's load while timing (other processes' CPU share, as the reference does).
+
+`--breakdown` adds `breakdown_ms`: the same step's parts timed alone (each jitted on its own,
+so they do not add up exactly): `loss_grad` (the cycle, the losses and backward, no
+optimizer), `lifter_mlp_grad` (only the lifter's matrix products: the two chained MLP passes
+and their backward, 36 of the step's (256 x 1024) x (1024 x 1024) products), `flow_grad` (the
+NF term's frozen flow and its backward to the 2D input), `optimizer` (clipping + AdamW), and
+`matmul_gflops`: this backend's rate on the step's three square-layer products alone
+(forward `x W`, input gradient `g W^T`, weight gradient `x^T g`, best of 5).
 """
 
 from __future__ import annotations
@@ -82,6 +91,69 @@ def build(batch: int, dtype: str, dim_l: int = REF_DIM_L, seed: int = 0):
     return task, state, jax.device_put(data)
 
 
+def _cost_flops(compiled) -> float:
+    """XLA's FLOP count of a compiled function (NaN when the backend gives none)."""
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    return float((cost or {}).get("flops", float("nan")))
+
+
+def _time_ms(fn, *args, reps: int = 5, calls: int = 10) -> float:
+    """Best-of-`reps` mean wall time of `calls` calls of a jitted `fn`, in ms."""
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            out = fn(*args)
+        jax.block_until_ready(out)
+        best = min(best, (time.perf_counter() - t0) / calls)
+    return round(1000.0 * best, 2)
+
+
+def breakdown(task, state, batch, args) -> tuple[dict, dict]:
+    """The step's parts timed alone (module docstring, `--breakdown`)."""
+    from epoch_jax import losses
+
+    n, dim = args.batch, args.dim_l
+    angle = jnp.full((n,), 1.0, jnp.float32)
+    loss_grad = jax.jit(jax.grad(lambda p: task.loss(p, state.extra, batch, angle)[0]))
+    model = task.model
+
+    def mlp_chain(params, feats):
+        apply = lambda f: model.apply({"params": params}, f, method=model.outputs)
+        out1 = apply(feats)
+        out2 = apply(feats.at[:, : out1.shape[-1]].add(out1))  # the second lift sees the first
+        return jnp.sum(out2 * out2)
+
+    feats = jax.random.normal(jax.random.key(2), (n, 2 * skeleton.NUM_JOINTS + 18))
+    prior = state.extra["flow_prior"]
+    flow_grad = jax.jit(jax.grad(lambda x: jnp.sum(losses.nf_loss(x, prior))))
+    grads = jax.tree.map(jnp.ones_like, state.params)
+    optimizer = jax.jit(lambda st, g: st.apply_gradients(grads=g))
+    parts = {
+        "step": _time_ms(jax.jit(task.train_step), state, batch, jax.random.key(1)),
+        "loss_grad": _time_ms(loss_grad, state.params),
+        "lifter_mlp_grad": _time_ms(jax.jit(jax.grad(mlp_chain)), state.params, feats),
+        "flow_grad": _time_ms(flow_grad, batch["x2d"]),
+        "optimizer": _time_ms(optimizer, state, grads),
+    }
+    k = jax.random.split(jax.random.key(3), 3)
+    x, g = jax.random.normal(k[0], (n, dim)), jax.random.normal(k[1], (n, dim))
+    w = jax.random.normal(k[2], (dim, dim))
+    products = {
+        "forward": (lambda x, w, g: x @ w),
+        "input_grad": (lambda x, w, g: g @ w.T),
+        "weight_grad": (lambda x, w, g: x.T @ g),
+    }
+    flop = 2.0 * n * dim * dim
+    rates = {
+        name: round(flop / (_time_ms(jax.jit(fn), x, w, g, calls=20) / 1000.0) / 1e9, 3)
+        for name, fn in products.items()
+    }
+    return parts, rates
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=256)
@@ -89,6 +161,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--dtype", default="auto", help="auto (bf16 on GPU), float32, bfloat16")
     ap.add_argument("--dim-l", type=int, default=REF_DIM_L)
+    ap.add_argument("--breakdown", action="store_true", help="also time the step's parts")
     args = ap.parse_args(argv)
 
     task, state, batch = build(args.batch, args.dtype, args.dim_l)
@@ -97,9 +170,10 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     compiled = step.lower(state, batch, key).compile()
     compile_s = time.perf_counter() - t0
+    gflop = _cost_flops(compiled) / 1e9
     for _ in range(args.warmup):
         state, metrics = compiled(state, batch, key)
-    jax.block_until_ready(metrics)
+    jax.block_until_ready(state)
     busy0, steal0 = _cpu_busy_s()
     cpu0 = time.process_time()
     t0 = time.perf_counter()
@@ -119,6 +193,8 @@ def main(argv=None) -> dict:
         "samples_per_s": round(args.steps * args.batch / dt, 2),
         "ms_per_step": round(1000.0 * dt / args.steps, 3),
         "compile_s": round(compile_s, 3),
+        "gflop_per_step": round(gflop, 2),
+        "achieved_gflops": round(gflop * args.steps / dt, 1),
         "steps": args.steps,
         "final_loss": round(loss, 5),
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
@@ -128,6 +204,8 @@ def main(argv=None) -> dict:
     }
     if not np.isfinite(loss):
         raise FloatingPointError(f"non-finite loss {loss}")
+    if args.breakdown:
+        result["breakdown_ms"], result["matmul_gflops"] = breakdown(task, state, batch, args)
     print(json.dumps(result))
     return result
 

@@ -1,0 +1,46 @@
+"""Smoke tests of the benchmark scripts whose JSON BENCHMARKS.md quotes (tiny sizes)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("framework", ["jax", "numpy"])
+def test_matmul_rates_json(framework, capsys):
+    result = _load("matmul_rates").main(
+        [f"--framework={framework}", "--batch=8", "--dim=16", "--reps=1", "--calls=2"]
+    )
+    assert set(result["gflops"]) == {"forward", "input_grad", "weight_grad"}
+    assert all(v > 0 and math.isfinite(v) for v in result["gflops"].values())
+    assert capsys.readouterr().out.count("\n") == 1  # one JSON line
+
+
+def test_matmul_rates_rejects_unknown_framework():
+    with pytest.raises(ValueError, match="--framework"):
+        _load("matmul_rates").main(["--framework=tensorflow"])
+
+
+def test_liftnet_step_breakdown_json():
+    result = _load("liftnet_step").main(
+        ["--batch=8", "--steps=1", "--warmup=0", "--dim-l=16", "--breakdown"]
+    )
+    parts = result["breakdown_ms"]
+    assert set(parts) == {"step", "loss_grad", "lifter_mlp_grad", "flow_grad", "optimizer"}
+    assert all(v > 0 for v in parts.values())
+    assert set(result["matmul_gflops"]) == {"forward", "input_grad", "weight_grad"}
+    # XLA's cost analysis counts the step's FLOPs: the lifter alone is 2 lifts x 3 (forward,
+    # input and weight gradients) x 2 x batch x its multiply-adds.
+    assert result["gflop_per_step"] > 0 and math.isfinite(result["samples_per_s"])
