@@ -16,7 +16,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import orbax.checkpoint as ocp
 
 from epoch_jax.camera import Camera
 from epoch_jax.models import liftnet
@@ -93,10 +92,13 @@ def load_liftnet(workdir: str | os.PathLike, step: int | None = None):
       (params, meta): a `LiftNetParams` for `lift`, and {"step", "model_config", "workdir"}.
     Raises:
       FileNotFoundError: no config.json or no checkpoint.
+      training.checkpoints.CheckpointError: no checkpoint of the run can be restored (a
+        corrupt newer one is reported with a `CorruptCheckpointWarning` and the previous one
+        used; the run's directory is not modified).
       ValueError: the run is not a LiftNet run, or its parameters do not fit its config.
     """
     from epoch_jax.training import loop
-    from epoch_jax.training.checkpoints import CHECKPOINT_DIR
+    from epoch_jax.training.checkpoints import CHECKPOINT_DIR, Checkpointer
 
     workdir = Path(workdir)
     run = loop.read_run_config(workdir)
@@ -108,22 +110,11 @@ def load_liftnet(workdir: str | os.PathLike, step: int | None = None):
     ckpt_dir = (workdir / CHECKPOINT_DIR).resolve()
     if not ckpt_dir.is_dir():
         raise FileNotFoundError(f"{ckpt_dir}: no checkpoints in this workdir")
-    manager = ocp.CheckpointManager(ckpt_dir, item_names=("state", "meta"))
-    try:
-        steps = sorted(manager.all_steps())
-        if not steps:
-            raise FileNotFoundError(f"{ckpt_dir}: no checkpoint")
-        if step is None:
-            step = steps[-1]
-        elif step not in steps:
-            raise FileNotFoundError(f"{ckpt_dir}: no checkpoint for step {step} (has {steps})")
-        # Without a target: the saved tree as nested dicts (the optimizer and the flow prior,
-        # whose structure depends on the run, are read but not needed).
-        restored = manager.restore(
-            step, args=ocp.args.Composite(state=ocp.args.StandardRestore())
-        ).state
-    finally:
-        manager.close()
+    # Target-less (the optimizer and the flow prior, whose structure depends on the run, are
+    # read but not needed), checksum-verified, falling back from a corrupt newest step.
+    with Checkpointer(ckpt_dir, async_save=False) as ckpt:
+        loaded = ckpt.restore_untyped(step, move_aside=False)  # the run owns the dir
+    step, restored = loaded.step, loaded.state
     variables = jax.tree.map(jnp.asarray, restored["params"])
     params = LiftNetParams(variables, model_config)
     _check_params(params, workdir)

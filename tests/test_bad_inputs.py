@@ -969,15 +969,6 @@ def test_load_liftnet_missing_and_foreign_workdirs(tmp_path):
         inference.load_liftnet(tmp_path / "flow")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="epoch_jax/inference.py::load_liftnet restores the newest step with orbax directly: "
-    "a truncated newest checkpoint raises from tensorstore and a bit-flipped one is used "
-    "silently. Fix: restore through training.checkpoints.Checkpointer (checksums, "
-    "CorruptCheckpointWarning, fall back to the previous step), e.g. "
-    "Checkpointer(ckpt_dir).restore(abstract_like(<state from config>)) or a raw-restore "
-    "variant of Checkpointer that verifies the stored checksums.",
-)
 def test_load_liftnet_falls_back_from_a_corrupt_newest_checkpoint(tmp_path):
     from epoch_jax import inference
 
@@ -989,6 +980,7 @@ def test_load_liftnet_falls_back_from_a_corrupt_newest_checkpoint(tmp_path):
     with pytest.warns(checkpoints.CorruptCheckpointWarning, match=r"step 20"):
         params, info = inference.load_liftnet(tmp_path)
     assert info["step"] == 10
+    assert (tmp_path / "checkpoints" / "20").is_dir()  # a reader leaves the run's files alone
     for a, b in zip(jax.tree.leaves(params.variables), jax.tree.leaves(saved[0]), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 

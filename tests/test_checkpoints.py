@@ -135,6 +135,34 @@ def test_corrupt_latest_falls_back_to_previous(saved, tmp_path, corrupt):
         _assert_bitwise(ckpt.restore(_state(), step=3).state, states[2])
 
 
+def test_untyped_restore_reads_the_saved_values(saved, tmp_path):
+    directory, states = _copy_of(saved, tmp_path)
+    with checkpoints.Checkpointer(directory) as ckpt:
+        restored = ckpt.restore_untyped()
+    assert restored.step == 3 and isinstance(restored.state, dict)
+    for name in ("w", "b"):
+        np.testing.assert_array_equal(
+            np.asarray(restored.state["params"][name]), np.asarray(states[2].params[name])
+        )
+
+
+@pytest.mark.parametrize(
+    "corrupt", [_truncate_array_data, _delete_state_metadata, _forge_checksums]
+)
+def test_untyped_restore_falls_back_and_can_leave_the_files(saved, tmp_path, corrupt):
+    directory, states = _copy_of(saved, tmp_path)
+    corrupt(directory / "3")
+    with checkpoints.Checkpointer(directory) as ckpt:
+        with pytest.warns(
+            checkpoints.CorruptCheckpointWarning, match=r"Using step 2.*left the bad one"
+        ):
+            restored = ckpt.restore_untyped(move_aside=False)
+        assert restored.step == 2 and ckpt.all_steps() == [1, 2, 3]
+    np.testing.assert_array_equal(
+        np.asarray(restored.state["params"]["w"]), np.asarray(states[1].params["w"])
+    )
+
+
 def test_no_restorable_checkpoint_raises_and_moves_nothing(saved, tmp_path):
     directory, _ = _copy_of(saved, tmp_path)
     other = {"params": {"w": jnp.zeros((5, 5))}}  # another model's state: nothing fits

@@ -169,36 +169,57 @@ class Checkpointer:
           FileNotFoundError: the directory holds no checkpoint (or not `step`).
           CheckpointError: no checkpoint could be restored; nothing is moved.
         """
-        self.wait()
         abstract_state = abstract_like(abstract_state)
+        return self._restore_newest(lambda s: self._restore_step(abstract_state, s), step, True)
+
+    def restore_untyped(self, step: int | None = None, *, move_aside: bool = True) -> Restored:
+        """Restore without a target: the saved tree as nested dicts / lists of host arrays.
+
+        For readers that need a part of the state (inference reads `params`) and cannot
+        rebuild the whole of it (the optimizer and the priors depend on the run). The checksums
+        are verified as a multiset: a target-less tree orders its leaves by key, not as the
+        saved pytree did, but any changed leaf still changes its checksum. Fallback and errors
+        as `restore`; `move_aside=False` leaves a corrupt step in place (for readers of a
+        directory that a training run owns).
+        """
+        return self._restore_newest(self._restore_step_untyped, step, move_aside)
+
+    def _restore_newest(self, load, step: int | None, move_aside: bool = True) -> Restored:
+        """`load(step)` for `step`, or for the newest step that loads (see `restore`)."""
+        self.wait()
         steps = self.all_steps()
         if step is not None:
             if step not in steps:
                 raise FileNotFoundError(
                     f"no checkpoint for step {step} in {self.directory} (it holds {steps})"
                 )
-            return self._restore_step(abstract_state, step)
+            return load(step)
         if not steps:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
         failures: list[tuple[int, Exception]] = []
         for candidate in reversed(steps):
             try:
-                restored = self._restore_step(abstract_state, candidate)
+                restored = load(candidate)
             except Exception as err:  # any read, decode or checksum error means "corrupt"
                 failures.append((candidate, err))
                 continue
             if failures:
-                self._move_aside([s for s, _ in failures])
+                if move_aside:
+                    self._move_aside([s for s, _ in failures])
+                where = (
+                    f"moved the bad one(s) to {self._corrupt_dir()}"
+                    if move_aside
+                    else ("left the bad one(s) in place")
+                )
                 warnings.warn(
                     "; ".join(
                         f"checkpoint for step {s} ({self.directory / str(s)}) cannot be restored "
                         f"({type(e).__name__}: {_first_line(e)})"
                         for s, e in failures
                     )
-                    + f". Using step {candidate}, the newest intact checkpoint; moved the bad "
-                    f"one(s) to {self._corrupt_dir()}.",
+                    + f". Using step {candidate}, the newest intact checkpoint; {where}.",
                     CorruptCheckpointWarning,
-                    stacklevel=2,
+                    stacklevel=3,
                 )
             return restored
         # Every checkpoint failing usually means the state's structure changed (another
@@ -210,6 +231,22 @@ class Checkpointer:
             f"{_first_line(err0)}. If the model config changed, train in a new workdir."
         ) from err0
 
+    def _restore_step_untyped(self, step: int) -> Restored:
+        out = self._manager.restore(
+            step,
+            args=ocp.args.Composite(state=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()),
+        )
+        meta = self._check_meta(out.meta, step)
+        if sorted(state_checksums(out.state)) != sorted(meta.get("checksums") or []):
+            raise CheckpointError(f"the state of step {step} does not match its checksums")
+        return Restored(step=step, state=out.state, metadata=meta.get("metadata", {}))
+
+    @staticmethod
+    def _check_meta(meta: Any, step: int) -> dict:
+        if not isinstance(meta, dict) or meta.get("step") != step:
+            raise CheckpointError(f"metadata of step {step} is missing or names another step")
+        return meta
+
     def _restore_step(self, abstract_state: Any, step: int) -> Restored:
         out = self._manager.restore(
             step,
@@ -217,9 +254,7 @@ class Checkpointer:
                 state=ocp.args.StandardRestore(abstract_state), meta=ocp.args.JsonRestore()
             ),
         )
-        meta = out.meta
-        if not isinstance(meta, dict) or meta.get("step") != step:
-            raise CheckpointError(f"metadata of step {step} is missing or names another step")
+        meta = self._check_meta(out.meta, step)
         if state_checksums(out.state) != meta.get("checksums"):
             raise CheckpointError(f"the state of step {step} does not match its checksums")
         return Restored(step=step, state=out.state, metadata=meta.get("metadata", {}))
