@@ -589,14 +589,7 @@ CORRUPTIONS = {
 }
 HARMLESS = ("delete_CHECKPOINT_METADATA",)  # orbax's step metadata: not needed to restore
 # Trials that fail for a reason outside this benchmark's files, with the test that says so.
-KNOWN_ISSUES = {
-    "torn_last_metrics_line": "epoch_jax/training/metrics_log.py: a torn last line stops "
-    "every resume (xfail tests/test_fault_injection.py::"
-    "test_resume_drops_a_torn_last_metrics_line)",
-    "stale_tmp_dir": "epoch_jax/training/loop.py: fit opens its Checkpointer without "
-    "cleanup_tmp=True (xfail tests/test_fault_injection.py::test_fit_removes_stale_temporary_"
-    "step_directories)",
-}
+KNOWN_ISSUES: dict[str, str] = {}
 
 
 def _torn_metrics_line(workdir: Path) -> None:

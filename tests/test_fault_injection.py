@@ -14,8 +14,8 @@ compiles. The kills are placed by `kill_resume.install_fault`, which patches the
 outside (train.py runs unmodified through a bootstrap); nothing in epoch_jax has a test hook.
 
 Also here, in process: a failed checkpoint write (a full disk) is a clear
-`CheckpointWriteError`, leftover temporary step directories, and two known gaps as strict
-xfails (a torn last metrics.jsonl line; `fit` not cleaning stale temporary directories).
+`CheckpointWriteError`, leftover temporary step directories (`fit` removes those of steps it
+never saves again), and a torn last metrics.jsonl line (dropped on resume).
 """
 
 import importlib.util
@@ -224,7 +224,6 @@ class _TinyTask:
         pass
 
 
-@pytest.mark.xfail(strict=True, reason=kr.KNOWN_ISSUES["stale_tmp_dir"])
 def test_fit_removes_stale_temporary_step_directories(tmp_path):
     # A run killed while writing a step that it never saves again (the config changed, or
     # it was the last step of another run in this workdir) leaves that step's temporary

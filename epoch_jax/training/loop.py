@@ -115,7 +115,13 @@ def fit(
     init_key, step_key = jax.random.split(jax.random.key(config.seed))
     state = _own_copy(dp.put_state(task.init_state(config, init_key, train)))
 
-    with Checkpointer(workdir / CHECKPOINT_DIR, max_to_keep=hp["keep_checkpoints"]) as ckpt:
+    # fit is its directory's one writer: it removes the temporary step directories a killed
+    # save left (steps it may never save again), on the one process that writes.
+    with Checkpointer(
+        workdir / CHECKPOINT_DIR,
+        max_to_keep=hp["keep_checkpoints"],
+        cleanup_tmp=jax.process_index() == 0,
+    ) as ckpt:
         if ckpt.latest_step() is not None:
             restored = ckpt.restore(abstract_like(state))
             saved_model = restored.metadata.get("model", task.name)
