@@ -1,8 +1,9 @@
 """Evaluate a trained model by the protocol of a dataset's papers.
 
-    python evaluate.py --dataset=mpi_inf_3dhp|h36m|3dpw|mocap|synthetic --workdir=DIR
-        [--model=liftnet|regnet|epoch|oracle] [--input=gt|pred]
-        [--config.data.path=...] [--config.data.split=...] [--config.data.<field>=...]
+    python evaluate.py --dataset=mpi_inf_3dhp|h36m|3dpw|mocap|synthetic|synthetic_images
+        --workdir=DIR [--model=liftnet|regnet|epoch|oracle] [--input=gt|pred]
+        [--regnet_workdir=RDIR] [--config.data.path=...] [--config.data.split=...]
+        [--config.data.<field>=...]
 
 Prints a table (overall, per joint set, per action / sequence / activity), and writes
 `DIR/eval/<dataset>.json` (see `epoch_jax.evaluation.SUMMARY_SCHEMA`) and the PNGs
@@ -18,8 +19,17 @@ metrics function meant to be shared with training validation).
 - The split is the protocol's test split (Human3.6M S9, S11; MPI-INF-3DHP TS1-TS6; the 3DPW
   test set); for `mocap` the whole file unless `--config.data.split` names one.
 - `--input=gt` (default) lifts the dataset's 2D ground truth (Human3.6M's published 2D; for
-  its CPN detections pass `--config.data.input_2d=cpn`). `--input=pred` (2D from RegNet)
-  needs RegNet inference, which is not available yet.
+  its CPN detections pass `--config.data.input_2d=cpn`) through the dataset's cameras.
+- From images (the datasets with images: `epoch_jax.data.images.IMAGE_DATASETS`):
+  `--model=epoch` (or `--model=liftnet --input=pred`, the same thing: the paper's "Pred"
+  rows) runs RegNet on each frame's crop for the 2D pose and the camera and lifts them with
+  the LiftNet of DIR; `--model=regnet` scores RegNet's own 3D pose (DIR is then the RegNet
+  run). The RegNet run is `--regnet_workdir`, by default the one the LiftNet was trained on
+  (`config.data.regnet_workdir` of DIR, for `--config.data.input=regnet` runs), else
+  `workdirs/regnet`. The image data settings (crop size, synthetic image set) come from the
+  RegNet run's config; `--config.data.path` / `image_root` / `split` override them.
+  Predictions are camera-frame poses, reported in the dataset's world through the
+  ground-truth extrinsics (`evaluation.load_image_data`).
 - `--model=oracle` is a testing / debugging model that returns the ground-truth 3D pose
   (every error 0, PCK 100; AUC 100 * 30/31 since no error is below the 0 mm threshold). It
   needs no checkpoint.
@@ -63,6 +73,7 @@ class Args:
     progress: bool
     worst: int
     median: int
+    regnet_workdir: Path | None = None
 
 
 # Loader options that `pipeline.default_data_config()` does not list, settable from the
@@ -71,7 +82,11 @@ LOADER_OPTIONS = {
     "input_2d": str,  # Human3.6M 2D: "gt" (default), "cpn" (detections), "projected"
     "subsample": int,  # keep every k-th frame (all loaders; default 1)
     "univ": bool,  # MPI-INF-3DHP ground truth: univ_annot3 (default True) or annot3
+    "image_root": str,  # Human3.6M images: the folder holding images/ (data/images.py)
+    "image_layout": str,  # Human3.6M images: "mmpose" or a str.format template
 }
+IMAGE_MODELS = ("regnet", "epoch")  # models that read images
+DEFAULT_REGNET_WORKDIR = Path("workdirs") / "regnet"  # train.py's default for --model=regnet
 
 
 def default_config() -> config_dict.ConfigDict:
@@ -127,6 +142,13 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues) -> Args:
         "frames per jitted call",
         flag_values=flag_values,
     )
+    flags.DEFINE_string(
+        "regnet_workdir",
+        None,
+        "RegNet run for --model=epoch / --input=pred (default: the LiftNet run's "
+        "config.data.regnet_workdir, else workdirs/regnet)",
+        flag_values=flag_values,
+    )
     flags.DEFINE_bool("progress", True, "show a progress bar on stderr", flag_values=flag_values)
     flags.DEFINE_integer("worst", 4, "worst frames in the cases picture", flag_values=flag_values)
     flags.DEFINE_integer("median", 2, "median frames in the cases picture", flag_values=flag_values)
@@ -164,6 +186,7 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues) -> Args:
         progress=flag_values.progress,
         worst=flag_values.worst,
         median=flag_values.median,
+        regnet_workdir=Path(flag_values.regnet_workdir) if flag_values.regnet_workdir else None,
     )
 
 
@@ -192,13 +215,34 @@ def data_config(args: Args, run_config: dict | None) -> config_dict.ConfigDict:
     return config
 
 
+def image_data_config(args: Args, regnet_run: dict | None) -> config_dict.ConfigDict:
+    """The data config of an image model: the RegNet run's (its crop size and image set)
+    with `name` = the dataset and the command line's `--config.data.*` on top."""
+    run_data = dict(((regnet_run or {}).get("config") or {}).get("data") or {})
+    given = {k.split(".", 1)[1] for k in args.overrides if k.startswith("data.")}
+    for key in given:
+        run_data[key] = args.config.data[key]
+    run_data["name"] = args.dataset
+    run_data["split"] = args.config.data.split or ""
+    return config_dict.ConfigDict(run_data)
+
+
 def load_data(args: Args, run_config: dict | None):
     """Load the evaluation data; a missing dataset becomes a `UserError` with the layout."""
     from epoch_jax import evaluation
     from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 
-    config = data_config(args, run_config)
     try:
+        if reads_images(args):
+            from epoch_jax.training import loop
+
+            rdir = regnet_workdir(args, run_config)
+            config = image_data_config(args, loop.read_run_config(rdir))
+            try:
+                return evaluation.load_image_data(config, config.split or None), config
+            except ValueError as err:
+                raise UserError(str(err), exit_code=2) from None
+        config = data_config(args, run_config)
         return evaluation.load_data(config, config.split or None), config
     except DatasetNotFoundError as err:
         raise UserError(
@@ -224,39 +268,51 @@ def _train_hint(workdir: Path) -> str:
     return f"Train one with: python train.py --model=liftnet --workdir={workdir}"
 
 
-def load_predictor(args: Args, run_config: dict | None):
-    """(predict_fn, input_keys, meta) for `--model` / `--input`, or a `UserError`."""
-    import jax
+def reads_images(args: Args) -> bool:
+    """Whether the evaluated model reads images (RegNet, EPOCH) rather than 2D poses."""
+    return args.model in IMAGE_MODELS or (args.model == "liftnet" and args.input == "pred")
 
-    if args.input == "pred":
-        raise UserError(
-            "--input=pred (2D poses predicted by RegNet) is not available yet: RegNet "
-            "inference on the dataset images is not implemented. Use --input=gt; for "
-            "Human3.6M detections pass --config.data.input_2d=cpn.",
-            exit_code=2,
-        )
-    if args.model == "oracle":
-        return _oracle, ("y3d",), {"model": "oracle (returns the ground truth)"}
-    if args.model in ("regnet", "epoch"):
-        raise UserError(
-            f"--model={args.model} evaluates from images, which is not available yet; "
-            "use --model=liftnet (2D -> 3D lifting).",
-            exit_code=2,
-        )
+
+def regnet_workdir(args: Args, run_config: dict | None) -> Path:
+    """The RegNet run of an image model (module docstring)."""
+    if args.model == "regnet":
+        return args.workdir
+    if args.regnet_workdir is not None:
+        return args.regnet_workdir
+    data = ((run_config or {}).get("config") or {}).get("data") or {}
+    return Path(data["regnet_workdir"]) if data.get("regnet_workdir") else DEFAULT_REGNET_WORKDIR
+
+
+def _regnet_predict(params, image, box, image_size, cam):
+    """RegNet's own 3D pose, camera frame -> the dataset's world (`load_image_data`)."""
+    from epoch_jax import camera, end_to_end
+
+    out = end_to_end.regnet_from_crops(image, box, image_size, params)
+    return camera.from_camera_frame(camera.to_camera_frame(out.pose_world, out.cam), cam)
+
+
+def _epoch_predict(params, image, box, image_size, cam):
+    """EPOCH's 3D pose (RegNet -> LiftNet), camera frame -> the dataset's world."""
+    from epoch_jax import camera, end_to_end
+
+    out = end_to_end.estimate_from_crops(image, box, image_size, params)
+    return camera.from_camera_frame(out.pose_camera, cam)
+
+
+def _load_liftnet_params(workdir: Path, run_config: dict | None):
+    """(LiftNetParams, checkpoint steps) of a LiftNet run, or a `UserError`."""
     from epoch_jax.training.checkpoints import CHECKPOINT_DIR, CheckpointError
 
-    ckpt_dir = args.workdir / CHECKPOINT_DIR
+    ckpt_dir = workdir / CHECKPOINT_DIR
     steps = [p for p in ckpt_dir.iterdir() if p.name.isdigit()] if ckpt_dir.is_dir() else []
     if not steps:
         raise UserError(
-            f"No checkpoint in {args.workdir} (looked for {ckpt_dir}/<step>/).\n"
-            + _train_hint(args.workdir)
+            f"No checkpoint in {workdir} (looked for {ckpt_dir}/<step>/).\n" + _train_hint(workdir)
         )
     trained = (run_config or {}).get("model")
     if trained not in (None, "liftnet"):
         raise UserError(
-            f"{args.workdir} holds a run of model {trained!r}, not LiftNet.\n"
-            + _train_hint(args.workdir)
+            f"{workdir} holds a run of model {trained!r}, not LiftNet.\n" + _train_hint(workdir)
         )
     try:
         from epoch_jax import inference
@@ -266,19 +322,57 @@ def load_predictor(args: Args, run_config: dict | None):
         ) from None
     try:
         # (params, meta); ValueError: not a LiftNet run, or parameters that do not fit it.
-        loaded = inference.load_liftnet(args.workdir)
+        params, _ = inference.load_liftnet(workdir)
     except (FileNotFoundError, CheckpointError, ValueError) as err:
         raise UserError(
-            f"No usable checkpoint in {args.workdir}: {err}\n" + _train_hint(args.workdir)
+            f"No usable checkpoint in {workdir}: {err}\n" + _train_hint(workdir)
         ) from None
-    params = loaded[0] if isinstance(loaded, tuple) else loaded
+    return params, sorted(int(p.name) for p in steps)
+
+
+def _load_regnet_params(workdir: Path):
+    """(RegNetParams, load meta) of a RegNet run, or a `UserError`."""
+    from epoch_jax import end_to_end
+    from epoch_jax.training.checkpoints import CheckpointError
+
+    try:
+        return end_to_end.load_regnet(workdir)
+    except (FileNotFoundError, CheckpointError, ValueError) as err:
+        raise UserError(
+            f"No usable RegNet run in {workdir}: {err}\n"
+            f"Train one with: python train.py --model=regnet --workdir={workdir}"
+        ) from None
+
+
+def load_predictor(args: Args, run_config: dict | None):
+    """(predict_fn, input_keys, meta) for `--model` / `--input`, or a `UserError`."""
+    import jax
+
+    if args.input == "pred" and args.model not in ("liftnet", "epoch"):
+        raise UserError(
+            f"--input=pred lifts RegNet's 2D with LiftNet; it does not apply to "
+            f"--model={args.model} (use --model=epoch).",
+            exit_code=2,
+        )
+    if args.model == "oracle":
+        return _oracle, ("y3d",), {"model": "oracle (returns the ground truth)"}
+    if reads_images(args):
+        rdir = regnet_workdir(args, run_config)
+        reg_params, reg_meta = _load_regnet_params(rdir)
+        meta = {"regnet": {"workdir": str(rdir), "step": reg_meta.get("step")}}
+        keys = ("image", "box", "image_size", "cam")
+        if args.model == "regnet":
+            fn = jax.tree_util.Partial(_regnet_predict, reg_params)
+            return fn, keys, {"model": "regnet", **meta}
+        from epoch_jax import end_to_end
+
+        lift_params, steps = _load_liftnet_params(args.workdir, run_config)
+        fn = jax.tree_util.Partial(_epoch_predict, end_to_end.EpochParams(reg_params, lift_params))
+        return fn, keys, {"model": "epoch", "checkpoint_steps": steps, **meta}
+    params, steps = _load_liftnet_params(args.workdir, run_config)
     # A Partial: the parameters are traced arguments of the jitted step, not constants.
     fn = jax.tree_util.Partial(_lift_with, params)
-    return (
-        fn,
-        ("x2d", "cam"),
-        {"model": "liftnet", "checkpoint_steps": sorted(int(p.name) for p in steps)},
-    )
+    return fn, ("x2d", "cam"), {"model": "liftnet", "checkpoint_steps": steps}
 
 
 # ----------------------------------------------------------------------------- run
@@ -287,6 +381,16 @@ def run(args: Args, out: TextIO = sys.stdout) -> dict[str, Path]:
     from epoch_jax import evaluation
     from epoch_jax.training import loop
 
+    if reads_images(args):
+        from epoch_jax.data.images import IMAGE_DATASETS
+
+        if args.dataset not in IMAGE_DATASETS:
+            raise UserError(
+                f"--model={args.model} --input={args.input} reads images; --dataset="
+                f"{args.dataset} has none here (datasets with images: "
+                f"{', '.join(IMAGE_DATASETS)}).",
+                exit_code=2,
+            )
     run_config = loop.read_run_config(args.workdir) if args.workdir.is_dir() else None
     predict_fn, input_keys, meta = load_predictor(args, run_config)
     data, config = load_data(args, run_config)

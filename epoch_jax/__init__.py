@@ -1,21 +1,37 @@
 """epoch_jax: EPOCH (3D human pose and full-perspective camera) in JAX/Flax.
 
 Public API (stable names): `Camera`; `lift(x2d, cam, params)` and `load_liftnet(workdir)` for
-LiftNet inference; the modules `camera`, `skeleton`, `normalization`, `metrics`, `losses`,
-`flows` and `cycle` (pure jnp math).
+LiftNet inference; `estimate(images, boxes, image_sizes, params)` (jitted: `estimate_jit`),
+`load_epoch(regnet_workdir, liftnet_workdir)` and `load_regnet(workdir)` for EPOCH end to end
+(image -> RegNet -> LiftNet, `epoch_jax.end_to_end`); the modules `camera`, `skeleton`,
+`normalization`, `metrics`, `losses`, `flows` and `cycle` (pure jnp math).
 """
 
 from epoch_jax import camera, cycle, flows, losses, metrics, normalization, skeleton
 from epoch_jax.camera import Camera
+from epoch_jax.end_to_end import (
+    EpochEstimate,
+    EpochParams,
+    estimate,
+    estimate_jit,
+    load_epoch,
+    load_regnet,
+)
 from epoch_jax.inference import lift, load_liftnet
 
 __all__ = [
     "Camera",
+    "EpochEstimate",
+    "EpochParams",
     "camera",
     "cycle",
+    "estimate",
+    "estimate_jit",
     "flows",
     "lift",
+    "load_epoch",
     "load_liftnet",
+    "load_regnet",
     "losses",
     "metrics",
     "normalization",

@@ -47,6 +47,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 
 from epoch_jax import camera, metrics, skeleton
@@ -255,6 +256,14 @@ PROTOCOLS: Mapping[str, Protocol] = types.MappingProxyType(
                 Group("camera", "camera_index", _label_camera),
             ),
         ),
+        "synthetic_images": Protocol(
+            name="synthetic_images",
+            description="procedural synthetic images (`data.synthetic_images`, its val "
+            "split): RegNet / EPOCH from the image, PA-MPJPE, N-MPJPE, MPJPE on 17 joints "
+            "(camera-frame errors, see `load_image_data`)",
+            split="val",
+            table=_ERRORS,
+        ),
         "synthetic": Protocol(
             name="synthetic",
             description="procedural synthetic poses (the embedded default data, its held-out "
@@ -320,6 +329,42 @@ def load_data(config_data, split: str | None = None) -> dict[str, Any]:
     loader_report = data.get("report")
     report = {**report, "split": "all" if split is None else split}
     data["report"] = report if loader_report is None else {**report, "loader": loader_report}
+    return data
+
+
+def load_image_data(config_data, split: str | None = None) -> dict[str, Any]:
+    """Load an image dataset (`data.images.IMAGE_DATASETS`) for a model that reads images
+    (`evaluate.py --model=regnet|epoch`).
+
+    Args:
+      config_data: the data config (`configs/regnet.py`'s fields: `name`, `crop_size`,
+        `path`, `image_root`, ...).
+      split: None for the protocol's split.
+    Returns:
+      `data.images.make_image_data`'s pytree (`image` (N, S, S, 3) uint8 crops, possibly lazy,
+      `box`, `image_size`, `x2d` full-image px, `y3d` world mm, `cam` the ground-truth
+      cameras) with `report`.
+
+    Frames: a model that sees only the image knows its pose in its *own* camera's frame. Its
+    prediction is mapped into the dataset's world through the ground-truth extrinsics
+    (`camera.from_camera_frame(pred_camera_frame, cam)`), which makes every world-frame error
+    of the protocol the camera-frame error (a rigid map; the root-relative metrics do not see
+    the translation), the convention of Human3.6M's camera-frame MPJPE. The ground-truth
+    camera only chooses the frame in which errors are reported; nothing of it enters the
+    prediction.
+    """
+    from epoch_jax.data import images
+
+    cfg = config_data.to_dict() if hasattr(config_data, "to_dict") else dict(config_data)
+    protocol = get_protocol(cfg.get("name", "synthetic_images"))
+    if protocol.name not in images.IMAGE_DATASETS:
+        raise ValueError(
+            f"dataset {protocol.name!r} has no images here: expected one of "
+            f"{images.IMAGE_DATASETS} for a model that reads images"
+        )
+    split = protocol.split if split in (None, "") else split
+    data = images.make_image_data(ml_collections.ConfigDict(cfg), split)
+    data["report"] = {"split": split, "n_frames": int(np.shape(data["y3d"])[0])}
     return data
 
 
@@ -429,7 +474,8 @@ def _num_frames(data: Mapping) -> int:
 
 
 def _take(tree, index):
-    return jax.tree.map(lambda a: np.asarray(a)[index], tree)
+    # Index first: a lazy image set (`data.images.ImageCrops`) reads only these frames.
+    return jax.tree.map(lambda a: np.asarray(a[index]), tree)
 
 
 def _batches(n: int, batch_size: int):

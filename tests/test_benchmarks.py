@@ -44,3 +44,19 @@ def test_liftnet_step_breakdown_json():
     # XLA's cost analysis counts the step's FLOPs: the lifter alone is 2 lifts x 3 (forward,
     # input and weight gradients) x 2 x batch x its multiply-adds.
     assert result["gflop_per_step"] > 0 and math.isfinite(result["samples_per_s"])
+
+
+def test_epoch_e2e_json():
+    result = _load("epoch_e2e").main(
+        [
+            "--encoder=tiny",
+            "--batch=2",
+            "--steps=1",
+            "--latency-calls=1",
+            "--image-px=96",
+            "--box-px=64",
+            "--dim-l=16",
+        ]
+    )
+    assert result["images_per_s"] > 0 and result["latency_ms"] > 0
+    assert result["crop_px"] == 64 and result["batch"] == 2

@@ -104,11 +104,48 @@ def test_no_checkpoint_says_how_to_train(cli, tmp_path):
 
 
 def test_unavailable_options_exit_2(cli, tmp_path):
-    for argv in (["--input=pred"], ["--model=regnet"]):
-        args = _args(cli, "--dataset=synthetic", f"--workdir={tmp_path}", *argv)
+    cases = {
+        # Image models on datasets without images.
+        ("--input=pred",): "reads images; --dataset=synthetic has none",
+        ("--model=regnet",): "reads images; --dataset=synthetic has none",
+        ("--model=epoch",): "reads images; --dataset=synthetic has none",
+        # RegNet's 2D is lifted by LiftNet only.
+        ("--model=oracle", "--input=pred"): "does not apply to --model=oracle",
+    }
+    for argv, message in cases.items():
+        dataset = "synthetic_images" if "--model=oracle" in argv else "synthetic"
+        args = _args(cli, f"--dataset={dataset}", f"--workdir={tmp_path}", *argv)
         with pytest.raises(cli.UserError) as err:
             cli.run(args)
         assert err.value.exit_code == 2, argv
+        assert message in str(err.value), argv
+
+
+def test_image_models_without_a_regnet_run_exit_1(cli, tmp_path):
+    missing = tmp_path / "no_regnet"
+    args = _args(
+        cli,
+        "--dataset=synthetic_images",
+        f"--workdir={tmp_path}",
+        "--model=epoch",
+        f"--regnet_workdir={missing}",
+    )
+    with pytest.raises(cli.UserError) as err:
+        cli.run(args)
+    assert err.value.exit_code == 1
+    assert f"No usable RegNet run in {missing}" in str(err.value)
+    assert f"python train.py --model=regnet --workdir={missing}" in str(err.value)
+
+
+def test_which_regnet_run(cli, tmp_path):
+    base = ("--dataset=synthetic_images", f"--workdir={tmp_path}")
+    args = _args(cli, *base, "--model=epoch")
+    assert cli.regnet_workdir(args, None) == cli.DEFAULT_REGNET_WORKDIR
+    trained_on = {"config": {"data": {"input": "regnet", "regnet_workdir": "/runs/reg"}}}
+    assert cli.regnet_workdir(args, trained_on) == Path("/runs/reg")
+    flagged = _args(cli, *base, "--model=epoch", "--regnet_workdir=/other")
+    assert cli.regnet_workdir(flagged, trained_on) == Path("/other")
+    assert cli.regnet_workdir(_args(cli, *base, "--model=regnet"), trained_on) == tmp_path
 
 
 def test_flags_are_checked(cli, tmp_path):

@@ -1,8 +1,10 @@
 """Training LiftNet: the `Task` of `python train.py --model=liftnet`.
 
 Data (`config.data`): the lifting data of `data.pipeline.make_lifting_data` (2D poses rendered
-from 3D poses through cameras). The step reads `x2d` (px) and `cam`; the ground-truth `y3d`
-is only read by the supervised baseline (`config.supervision = "full"`) and by the metrics.
+from 3D poses through cameras), or with `data.input = "regnet"` RegNet's estimated 2D poses and
+cameras on its image set (`data.regnet_inputs`, the paper's "Pred" rows). The step reads `x2d`
+(px) and `cam`; the ground-truth `y3d` is only read by the supervised baseline
+(`config.supervision = "full"`) and by the metrics.
 
 Step (`train_step`): one rotation angle per pose, U[`config.cycle.angle_range_deg`]; the cycle
 of `epoch_jax.cycle` with the camera model `config.camera_model` ('full' or 'weak', the
@@ -137,13 +139,22 @@ class LiftNetTask:
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
         """(train, val) lifting data `{"x2d", "y3d", "cam"}` (`data.pipeline`)."""
-        from epoch_jax.data import pipeline  # imported on use: train.py imports tasks lazily
+        from epoch_jax.data import pipeline, regnet_inputs  # on use: train.py imports lazily
 
-        train = _lifting_split(pipeline.make_lifting_data(config.data, "train"), "train")
+        source = config.data.get("input", "gt")
+        if source not in regnet_inputs.INPUTS:
+            raise ValueError(
+                f"config.data.input: expected one of {regnet_inputs.INPUTS}, got {source!r}"
+            )
+        if source == "regnet":
+            make = lambda split: regnet_inputs.lifting_data(
+                config.data.get("regnet_workdir", ""), split, progress=True
+            )  # fmt: skip
+        else:
+            make = lambda split: pipeline.make_lifting_data(config.data, split)
+        train = _lifting_split(make("train"), "train")
         val_split = config.data.get("val_split", "val")
-        val = None
-        if val_split:
-            val = _lifting_split(pipeline.make_lifting_data(config.data, val_split), val_split)
+        val = _lifting_split(make(val_split), val_split) if val_split else None
         n = train["x2d"].shape[0]
         _log.info(
             "LiftNet: %d training poses; %d steps of %d = %.1f epochs",

@@ -1,0 +1,154 @@
+"""`python -m epoch_jax.demo`: the outputs on a synthetic image, the box, the error exits.
+
+`main(argv)` runs in this process on the tiny untrained runs of tests/test_end_to_end.py
+(`make_runs`); one subprocess checks the `python -m` entry point on an error path.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from test_end_to_end import make_runs
+
+from epoch_jax import camera, demo, skeleton
+from epoch_jax.camera import Camera
+from epoch_jax.data import cameras, images, render, synthetic, synthetic_images
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    return make_runs(tmp_path_factory.mktemp("demo_runs"))
+
+
+@pytest.fixture(scope="module")
+def photo(tmp_path_factory):
+    """A synthetic 160 x 120 image of a figure (JPEG, as users have) and its square box."""
+    cfg = synthetic_images.default_config(160)
+    cfg.image_size = (160, 120)
+    size = np.asarray(cfg.image_size, np.float32)
+    rng = np.random.default_rng(0)
+    pose = synthetic.sample_poses(3, 8)
+    cams = cameras.random_cameras(rng, 8, cfg.cameras, target=pose[:, skeleton.ROOT])
+    out = render.render(pose, cams, image_size=size, pairing="paired")
+    image = synthetic_images.render_image(out["x2d"][0], out["y3d"][0], out["cam"][0], size, rng)
+    path = tmp_path_factory.mktemp("photo") / "person.jpg"
+    assert cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return path, images.square_box(out["x2d"][0])
+
+
+def _argv(runs, image, workdir, *extra):
+    return [
+        str(image),
+        f"--workdir={workdir}",
+        f"--regnet_workdir={runs['regnet']}",
+        f"--liftnet_workdir={runs['liftnet']}",
+        *extra,
+    ]
+
+
+def test_demo_writes_the_figure_and_the_json(runs, photo, tmp_path):
+    image, box = photo
+    box_arg = ",".join(f"{v:.3f}" for v in box)
+    record = demo.main(_argv(runs, image, tmp_path / "out", f"--box={box_arg}"))
+    png = tmp_path / "out" / "person_epoch.png"
+    saved = json.loads((tmp_path / "out" / "person_epoch.json").read_text())
+    assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 10_000
+    assert record["outputs"] == {"png": str(png), "json": str(tmp_path / "out/person_epoch.json")}
+    assert tuple(saved) == demo.JSON_KEYS
+    assert {k: v for k, v in record.items() if k != "outputs"} == saved
+    assert saved["image"] == str(image) and saved["image_size"] == [160, 120]
+    np.testing.assert_allclose(saved["box"], box, atol=1e-3)
+    assert saved["joint_names"] == list(skeleton.JOINT_NAMES)
+    for key, shape in (("pose_world_mm", (17, 3)), ("pose_camera_mm", (17, 3)),
+                       ("x2d_px", (17, 2)), ("confidence", (17,))):  # fmt: skip
+        values = np.asarray(saved[key])
+        assert values.shape == shape and np.isfinite(values).all(), key
+    cam = saved["camera"]
+    assert [np.shape(cam[k]) for k in ("f", "c", "R", "t")] == [(2,), (2,), (3, 3), (3,)]
+    np.testing.assert_allclose(cam["c"], [80.0, 60.0])
+    np.testing.assert_allclose(cam["f"], [200.0, 200.0], rtol=1e-6)  # the image diagonal
+    # The JSON is self-consistent: the pose projects through the camera onto the 2D.
+    c = Camera(*(np.asarray(cam[k], np.float32) for k in ("f", "c", "R", "t")))
+    world = np.asarray(saved["pose_world_mm"], np.float32)
+    np.testing.assert_allclose(camera.project(world, c), saved["x2d_px"], atol=1e-2)
+    np.testing.assert_allclose(
+        camera.to_camera_frame(world, c), saved["pose_camera_mm"], rtol=1e-5, atol=1e-2
+    )
+    models = saved["models"]
+    assert models["regnet"] == {"workdir": str(runs["regnet"]), "step": 2}
+    assert models["liftnet"] == {"workdir": str(runs["liftnet"]), "step": 1}
+
+
+def test_demo_without_a_box_uses_the_whole_image(runs, photo, tmp_path):
+    record = demo.main(_argv(runs, photo[0], tmp_path))
+    assert record["box"] == [0.0, 0.0, 160.0, 120.0]
+    # The pelvis (RegNet's world origin) projects to the box centre.
+    np.testing.assert_allclose(record["x2d_px"][skeleton.ROOT], [80.0, 60.0], atol=1e-2)
+
+
+def test_parse_box():
+    assert demo.parse_box("1,2.5,30,40") == (1.0, 2.5, 30.0, 40.0)
+    assert demo.parse_box(" -4, 0 ,8e1, 9 ") == (-4.0, 0.0, 80.0, 9.0)
+    for bad, match in (
+        ("1,2,3", "four numbers"),
+        ("a,b,c,d", "four numbers"),
+        ("1,2,3,nan", "four numbers"),
+        ("1,2,0,4", "positive width and height"),
+        ("1,2,3,-4", "positive width and height"),
+    ):
+        with pytest.raises(demo.argparse.ArgumentTypeError, match=match):
+            demo.parse_box(bad)
+
+
+def _exit_message(capsys, argv) -> str:
+    with pytest.raises(SystemExit) as info:
+        demo.main(argv)
+    assert info.value.code == demo.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err  # one line, no usage block or traceback
+    return err
+
+
+def test_error_exits(runs, photo, tmp_path, capsys):
+    image = photo[0]
+    err = _exit_message(capsys, _argv(runs, image, tmp_path, "--box=1,2,3"))
+    assert "--box" in err and "four numbers" in err
+    err = _exit_message(capsys, _argv(runs, image, tmp_path, "--box=500,10,40,40"))
+    assert "does not overlap the image (160 x 120 px)" in err
+    err = _exit_message(capsys, _argv(runs, tmp_path / "missing.png", tmp_path))
+    assert "missing.png: no such image file" in err
+    (tmp_path / "notes.png").write_text("not an image")
+    err = _exit_message(capsys, _argv(runs, tmp_path / "notes.png", tmp_path))
+    assert "notes.png: cannot read the image" in err
+    no_run = tmp_path / "no_run"
+    argv = _argv(runs, image, tmp_path, f"--regnet_workdir={no_run}")
+    err = _exit_message(capsys, argv)
+    assert "--regnet_workdir" in err and f"python train.py --model=regnet --workdir={no_run}" in err
+    argv = _argv(runs, image, tmp_path, f"--liftnet_workdir={runs['regnet']}")
+    err = _exit_message(capsys, argv)
+    assert "not 'liftnet'" in err and "--model=liftnet --config.data.input=regnet" in err
+    assert not list(tmp_path.glob("*_epoch.*"))  # nothing written on an error
+
+
+def test_python_m_entry_point(tmp_path):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "epoch_jax.demo", str(tmp_path / "nope.jpg"), "--workdir=out"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode == demo.EXIT_USAGE, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines() == [
+        f"python -m epoch_jax.demo: error: {tmp_path / 'nope.jpg'}: no such image file"
+    ]
+    assert not (tmp_path / "out").exists()
