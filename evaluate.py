@@ -86,7 +86,6 @@ LOADER_OPTIONS = {
     "image_layout": str,  # Human3.6M images: "mmpose" or a str.format template
 }
 IMAGE_MODELS = ("regnet", "epoch")  # models that read images
-DEFAULT_REGNET_WORKDIR = Path("workdirs") / "regnet"  # train.py's default for --model=regnet
 
 
 def default_config() -> config_dict.ConfigDict:
@@ -280,7 +279,11 @@ def regnet_workdir(args: Args, run_config: dict | None) -> Path:
     if args.regnet_workdir is not None:
         return args.regnet_workdir
     data = ((run_config or {}).get("config") or {}).get("data") or {}
-    return Path(data["regnet_workdir"]) if data.get("regnet_workdir") else DEFAULT_REGNET_WORKDIR
+    if data.get("regnet_workdir"):
+        return Path(data["regnet_workdir"])
+    from epoch_jax.end_to_end import DEFAULT_REGNET_WORKDIR
+
+    return Path(DEFAULT_REGNET_WORKDIR)
 
 
 def _regnet_predict(params, image, box, image_size, cam):

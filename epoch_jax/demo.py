@@ -38,8 +38,8 @@ from epoch_jax.camera import Camera
 from epoch_jax.data import images as image_data
 from epoch_jax.training.checkpoints import CheckpointError
 
-DEFAULT_REGNET_WORKDIR = "workdirs/regnet"  # train.py's default for --model=regnet
-DEFAULT_LIFTNET_WORKDIR = "workdirs/liftnet"
+DEFAULT_REGNET_WORKDIR = end_to_end.DEFAULT_REGNET_WORKDIR
+DEFAULT_LIFTNET_WORKDIR = end_to_end.DEFAULT_LIFTNET_WORKDIR
 PNG_SUFFIX = "_epoch.png"
 JSON_SUFFIX = "_epoch.json"
 EXIT_USAGE = 2
@@ -57,7 +57,8 @@ JSON_KEYS = (
 )
 _TRAIN_HINTS = {
     "regnet": "python train.py --model=regnet --workdir={workdir}",
-    "liftnet": "python train.py --model=liftnet --config.data.input=regnet --workdir={workdir}",
+    "liftnet": "python train.py --model=liftnet --workdir={workdir} (on RegNet's estimates: "
+    "--config.data.input=regnet --config.data.regnet_workdir=<the RegNet run>)",
 }
 
 

@@ -54,6 +54,10 @@ _ANTIALIAS_FACTOR = image_data._ANTIALIAS_FACTOR
 # Exact float32 sums for the crop's weight matrices: on GPU the default precision of a
 # float32 matmul is TF32 (a 10-bit mantissa: ~5e-4 relative, ~0.1 grey level on 0..255).
 _CROP_PRECISION = jax.lax.Precision.HIGHEST
+# Where `python train.py --model=<model>` puts a run without --workdir (train.py:
+# DEFAULT_WORKDIR_ROOT / model): the runs the demo and `evaluate.py --model=epoch` use by default.
+DEFAULT_REGNET_WORKDIR = "workdirs/regnet"
+DEFAULT_LIFTNET_WORKDIR = "workdirs/liftnet"
 # The `RegNet` attributes a run's config fixes (`config.encoder`).
 MODEL_FIELDS = ("stage_sizes", "width")
 # The inference settings a run's config fixes (`training.regnet_task.Settings`).

@@ -140,7 +140,7 @@ def test_image_models_without_a_regnet_run_exit_1(cli, tmp_path):
 def test_which_regnet_run(cli, tmp_path):
     base = ("--dataset=synthetic_images", f"--workdir={tmp_path}")
     args = _args(cli, *base, "--model=epoch")
-    assert cli.regnet_workdir(args, None) == cli.DEFAULT_REGNET_WORKDIR
+    assert cli.regnet_workdir(args, None) == Path("workdirs/regnet")
     trained_on = {"config": {"data": {"input": "regnet", "regnet_workdir": "/runs/reg"}}}
     assert cli.regnet_workdir(args, trained_on) == Path("/runs/reg")
     flagged = _args(cli, *base, "--model=epoch", "--regnet_workdir=/other")
