@@ -70,7 +70,14 @@ def _cpu_busy_s() -> tuple[float, float]:
     return (sum(v[:8]) - idle - steal) / hz, steal / hz
 
 
-def build(batch: int, dtype: str, dim_l: int = REF_DIM_L, seed: int = 0):
+def build(
+    batch: int,
+    dtype: str,
+    dim_l: int = REF_DIM_L,
+    seed: int = 0,
+    flow_steps: int = REF_FLOW_STEPS,
+    flow_hidden: int = REF_FLOW_HIDDEN,
+):
     """(task, state, batch) at the reference's sizes."""
     config = load_config()
     config.dtype = dtype
@@ -84,7 +91,7 @@ def build(batch: int, dtype: str, dim_l: int = REF_DIM_L, seed: int = 0):
         raise RuntimeError(f"could not render {batch} poses (got {data['x2d'].shape[0]})")
     key = jax.random.key(seed)
     k_flow, k_net = jax.random.split(key)
-    flow = flows.init(k_flow, 2 * skeleton.NUM_JOINTS, REF_FLOW_STEPS, REF_FLOW_HIDDEN)
+    flow = flows.init(k_flow, 2 * skeleton.NUM_JOINTS, flow_steps, flow_hidden)
     prior = flows.make_prior(flow, low=0.0, span=1.0)  # a random, frozen flow, as the reference
     task = liftnet_task.LiftNetTask()
     state = task.make_state(config, k_net, prior, jnp.asarray(skeleton.BONE_RATIO_PRIOR))
@@ -108,7 +115,7 @@ def _time_ms(fn, *args, reps: int = 5, calls: int = 10) -> float:
             out = fn(*args)
         jax.block_until_ready(out)
         best = min(best, (time.perf_counter() - t0) / calls)
-    return round(1000.0 * best, 2)
+    return round(1000.0 * best, 3)
 
 
 def breakdown(task, state, batch, args) -> tuple[dict, dict]:
@@ -161,10 +168,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--dtype", default="auto", help="auto (bf16 on GPU), float32, bfloat16")
     ap.add_argument("--dim-l", type=int, default=REF_DIM_L)
+    ap.add_argument("--flow-steps", type=int, default=REF_FLOW_STEPS)
+    ap.add_argument("--flow-hidden", type=int, default=REF_FLOW_HIDDEN)
     ap.add_argument("--breakdown", action="store_true", help="also time the step's parts")
     args = ap.parse_args(argv)
 
-    task, state, batch = build(args.batch, args.dtype, args.dim_l)
+    task, state, batch = build(
+        args.batch, args.dtype, args.dim_l, flow_steps=args.flow_steps, flow_hidden=args.flow_hidden
+    )
     key = jax.random.key(1)
     step = jax.jit(task.train_step, donate_argnums=0)
     t0 = time.perf_counter()
@@ -193,8 +204,8 @@ def main(argv=None) -> dict:
         "samples_per_s": round(args.steps * args.batch / dt, 2),
         "ms_per_step": round(1000.0 * dt / args.steps, 3),
         "compile_s": round(compile_s, 3),
-        "gflop_per_step": round(gflop, 2),
-        "achieved_gflops": round(gflop * args.steps / dt, 1),
+        "gflop_per_step": float(f"{gflop:.4g}"),
+        "achieved_gflops": float(f"{gflop * args.steps / dt:.4g}"),
         "steps": args.steps,
         "final_loss": round(loss, 5),
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",

@@ -35,7 +35,15 @@ def test_matmul_rates_rejects_unknown_framework():
 
 def test_liftnet_step_breakdown_json():
     result = _load("liftnet_step").main(
-        ["--batch=8", "--steps=1", "--warmup=0", "--dim-l=16", "--breakdown"]
+        [
+            "--batch=8",
+            "--steps=1",
+            "--warmup=0",
+            "--dim-l=16",
+            "--flow-steps=2",
+            "--flow-hidden=16",
+            "--breakdown",
+        ]
     )
     parts = result["breakdown_ms"]
     assert set(parts) == {"step", "loss_grad", "lifter_mlp_grad", "flow_grad", "optimizer"}

@@ -133,7 +133,9 @@ def test_error_exits(runs, photo, tmp_path, capsys):
     assert "--regnet_workdir" in err and f"python train.py --model=regnet --workdir={no_run}" in err
     argv = _argv(runs, image, tmp_path, f"--liftnet_workdir={runs['regnet']}")
     err = _exit_message(capsys, argv)
-    assert "not 'liftnet'" in err and "--model=liftnet --config.data.input=regnet" in err
+    assert (
+        "not 'liftnet'" in err and "--config.data.input=regnet --config.data.regnet_workdir=" in err
+    )
     assert not list(tmp_path.glob("*_epoch.*"))  # nothing written on an error
 
 

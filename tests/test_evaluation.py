@@ -214,9 +214,17 @@ def test_evaluate_rejects_bad_predictions_and_data():
 
 
 def test_protocols_cover_the_cli_datasets():
-    assert set(evaluation.PROTOCOLS) == {"h36m", "mpi_inf_3dhp", "3dpw", "mocap", "synthetic"}
+    assert set(evaluation.PROTOCOLS) == {
+        "h36m",
+        "mpi_inf_3dhp",
+        "3dpw",
+        "mocap",
+        "synthetic",
+        "synthetic_images",
+    }
     assert evaluation.PROTOCOLS["mocap"].split is None  # the whole file by default
     assert evaluation.PROTOCOLS["h36m"].split == "test"
+    assert evaluation.PROTOCOLS["synthetic_images"].split == "val"  # the image set's held-out
     assert evaluation.PROTOCOLS["mpi_inf_3dhp"].default_joint_set == "17"
     h36m = evaluation.PROTOCOLS["h36m"]
     # Protocols with the same metric settings share one compiled step.
