@@ -16,7 +16,8 @@ Pipeline (`regnet_estimate` = `crop_images` + `regnet_from_crops`, then `estimat
 1. `crop_images`: the box resized to the S x S crop exactly as the training crops were made
    (`data.images.crop_image`: the geometry of `crop_matrix`, u_crop = k (u - left) with
    pixel centres at +0.5; bilinear with a zero border; the integer area pre-shrink when the
-   box is more than `_ANTIALIAS_FACTOR` (2) times the crop), as one jittable linear map. It
+   box is more than `data.images.ANTIALIAS_FACTOR` (2) times the crop), as one jittable
+   linear map. It
    equals `crop_image` up to OpenCV's uint8 roundings (< 1 grey level; measured on the
    synthetic images: mean 0.2, max 0.96 at shrink factors 2.3 to 21; plain bilinear, without
    the pre-shrink, is off by a mean of 1.5 to 12 and a max of 37 to 93 grey levels there).
@@ -48,9 +49,6 @@ from epoch_jax.camera import Camera
 from epoch_jax.data import images as image_data
 from epoch_jax.models import regnet
 
-# The shrink factor above which `data.images.crop_image` antialiases (its integer area
-# pre-shrink); `crop_images` widens its filter beyond the same factor.
-_ANTIALIAS_FACTOR = image_data._ANTIALIAS_FACTOR
 # Exact float32 sums for the crop's weight matrices: on GPU the default precision of a
 # float32 matmul is TF32 (a 10-bit mantissa: ~5e-4 relative, ~0.1 grey level on 0..255).
 _CROP_PRECISION = jax.lax.Precision.HIGHEST
@@ -148,88 +146,14 @@ def _run_settings(config: ml_collections.ConfigDict) -> tuple[dict, dict]:
     return model_config, settings
 
 
-def _checkpoint_tree_metadata(ckpt_dir: Path):
-    """The saved state's tree of array metadata (shapes, dtypes) of the newest step that has
-    one readable, or None. Only the metadata files are read."""
-    import orbax.checkpoint as ocp
-
-    manager = ocp.CheckpointManager(
-        ckpt_dir,
-        item_names=("state", "meta"),
-        item_handlers={
-            "state": ocp.StandardCheckpointHandler(),
-            "meta": ocp.JsonCheckpointHandler(),
-        },
-    )
-    try:
-        for step in sorted(manager.all_steps(), reverse=True):
-            try:
-                tree = manager.item_metadata(step).state
-            except Exception:  # an unreadable step: `Checkpointer.restore` reports it
-                continue
-            if tree is not None:
-                return tree
-    finally:
-        manager.close()
-    return None
-
-
-def _abstract_state(ckpt_dir: Path, config: ml_collections.ConfigDict):
-    """The restore target of a RegNet run's `TrainState` (shapes, dtypes, node types).
-
-    `Checkpointer.restore` verifies checksums taken over `jax.tree.leaves(state)`, so the
-    target must have the live state's node types, not only its shapes. The dicts and lists
-    (params, batch_stats, extra: the flow prior, whose shape depends on the run that made it)
-    come from the checkpoint's own metadata, where orbax keeps them as dicts and lists; the
-    optimizer state (optax named tuples) is rebuilt as `RegNetTask.make_state` builds it.
-    """
-    import optax
-
-    from epoch_jax.training.flow_task import make_optimizer
-    from epoch_jax.training.state import TrainState
-
-    tree = _checkpoint_tree_metadata(ckpt_dir)
-    if tree is None:
-        return None
-    sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-
-    def abstract(subtree):
-        return jax.tree.map(
-            lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=sharding), subtree
-        )
-
-    try:
-        saved = {k: tree[k] for k in ("step", "params", "batch_stats", "extra")}
-        if "net" not in saved["params"]:
-            raise KeyError("net")
-    except (KeyError, TypeError):
-        raise ValueError(
-            f"{ckpt_dir}: the checkpoints do not hold a RegNet train state (step, params with "
-            "'net', batch_stats, extra)"
-        ) from None
-    params = abstract(saved["params"])
-    tx = optax.flatten(make_optimizer(config))  # as RegNetTask.make_state
-    opt_state = jax.tree.map(
-        lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding),
-        jax.eval_shape(tx.init, params),
-    )
-    return TrainState(
-        step=abstract(saved["step"]),
-        apply_fn=None,
-        params=params,
-        tx=tx,
-        opt_state=opt_state,
-        batch_stats=abstract(saved["batch_stats"]),
-        extra=abstract(saved["extra"]),
-    )
-
-
 def load_regnet(workdir: str | os.PathLike, step: int | None = None):
     """The parameters of a RegNet training run (`python train.py --model=regnet`).
 
-    The checkpoint is restored through `training.checkpoints.Checkpointer`, so its checksums
-    are verified: with `step=None` a corrupt newest checkpoint is reported
-    (`CorruptCheckpointWarning`) and the previous one is used.
+    The checkpoint is restored through `training.checkpoints.Checkpointer.restore_untyped`
+    (as `inference.load_liftnet`): no target is needed (the optimizer and the flow prior are
+    read but not used), the checksums are verified, and with `step=None` a corrupt newest
+    checkpoint is reported (`CorruptCheckpointWarning`) and the previous one used; the run's
+    directory is not modified.
 
     Args:
       workdir: the run's directory (`config.json`, `checkpoints/<step>/`).
@@ -255,16 +179,20 @@ def load_regnet(workdir: str | os.PathLike, step: int | None = None):
     ckpt_dir = (workdir / CHECKPOINT_DIR).resolve()
     if not ckpt_dir.is_dir():  # Checkpointer would create it
         raise FileNotFoundError(f"{ckpt_dir}: no checkpoints in this workdir")
-    target = _abstract_state(ckpt_dir, config)
-    if target is None:
-        raise FileNotFoundError(f"{ckpt_dir}: no checkpoint")
-    with Checkpointer(ckpt_dir) as ckpt:
-        restored = ckpt.restore(target, step)
+    with Checkpointer(ckpt_dir, async_save=False) as ckpt:
+        restored = ckpt.restore_untyped(step, move_aside=False)  # the run owns the directory
     saved_model = restored.metadata.get("model", "regnet")
     if saved_model != "regnet":
         raise ValueError(f"{ckpt_dir} holds checkpoints of model {saved_model!r}, not 'regnet'")
     state = restored.state
-    variables = {"params": state.params["net"], "batch_stats": state.batch_stats}
+    try:
+        net, batch_stats = state["params"]["net"], state["batch_stats"]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"{ckpt_dir}: the checkpoints do not hold a RegNet train state (params with 'net', "
+            "batch_stats)"
+        ) from None
+    variables = jax.tree.map(jnp.asarray, {"params": net, "batch_stats": batch_stats})
     params = RegNetParams(variables, model_config, settings)
     _check_params(params, workdir)
     meta = {
@@ -346,7 +274,7 @@ def _crop_one(image, box, image_size, crop_size: int, antialias: bool) -> jax.Ar
     h, w = image.shape[:2]
     # `crop_image`: one integer shrink factor for both axes, from the box's smaller side.
     factor = jnp.minimum(box[2], box[3]) / crop_size
-    shrink = jnp.where(antialias & (factor > _ANTIALIAS_FACTOR), jnp.floor(factor), 1.0)
+    shrink = jnp.where(antialias & (factor > image_data.ANTIALIAS_FACTOR), jnp.floor(factor), 1.0)
     wx = _axis_weights(box[0], box[2], image_size[0], shrink, crop_size, w)
     wy = _axis_weights(box[1], box[3], image_size[1], shrink, crop_size, h)
     # Separable: columns first, then rows (two small matmuls instead of a 4-D gather).
@@ -362,7 +290,7 @@ def crop_images(
     `data.images.crop_image` as one jittable, batched linear map (`_axis_weights`): the
     geometry of `crop_matrix` (the box [left, left + w] onto [0, S]), bilinear with zero
     outside the image, and with `antialias` the same integer area pre-shrink when the box's
-    smaller side is more than `_ANTIALIAS_FACTOR` times S. The result is not rounded: it
+    smaller side is more than `data.images.ANTIALIAS_FACTOR` times S. The result is not rounded: it
     differs from `crop_image`'s uint8 by at most its roundings (0.5 grey level without the
     pre-shrink, 1 with it: OpenCV rounds the shrunk image too). Cost: two dense matmuls,
     ~S W H C multiply-adds per image (0.7 GFLOP for a 1000 px image and S = 224).

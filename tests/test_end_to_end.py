@@ -280,8 +280,16 @@ def test_load_regnet_errors(runs, tmp_path):
     mixed = tmp_path / "mixed"
     shutil.copytree(runs["liftnet"], mixed)
     shutil.copy(runs["regnet"] / loop.CONFIG_FILE, mixed / loop.CONFIG_FILE)
-    with pytest.raises(ValueError, match="do not hold a RegNet train state"):
+    with pytest.raises(ValueError, match="holds checkpoints of model 'liftnet', not 'regnet'"):
         end_to_end.load_regnet(mixed)
+    # A checkpoint that says "regnet" but holds another state.
+    odd = tmp_path / "odd"
+    odd.mkdir()
+    shutil.copy(runs["regnet"] / loop.CONFIG_FILE, odd / loop.CONFIG_FILE)
+    with checkpoints.Checkpointer(odd / checkpoints.CHECKPOINT_DIR) as ckpt:
+        ckpt.save(1, {"params": {"w": jnp.zeros(3)}}, metadata={"model": "regnet"})
+    with pytest.raises(ValueError, match="do not hold a RegNet train state"):
+        end_to_end.load_regnet(odd)
     # A config.json that does not describe the checkpoint's network.
     other = tmp_path / "other"
     shutil.copytree(runs["regnet"], other)

@@ -65,7 +65,7 @@ DEFAULT_MARGIN = 1.2
 MIN_BOX_PX = 8.0
 # The crop resizes with area averaging first when it shrinks the box by more than this
 # factor: bilinear sampling alone aliases at large downscales.
-_ANTIALIAS_FACTOR = 2.0
+ANTIALIAS_FACTOR = 2.0
 BORDER_VALUE = (0, 0, 0)  # the padding outside the image (SPIN pads crops with zeros)
 
 DROP_MISSING_IMAGE = "missing_image"
@@ -144,7 +144,7 @@ def crop_image(
     """Crop one box out of an (H, W, C) image and resize it to (S, S, C), same dtype.
 
     Bilinear `cv2.warpAffine`, zero padding outside the image. With `antialias`, a box larger
-    than `_ANTIALIAS_FACTOR` times the crop is first shrunk with `cv2.resize(INTER_AREA)` by
+    than `ANTIALIAS_FACTOR` times the crop is first shrunk with `cv2.resize(INTER_AREA)` by
     an integer factor m (the image to round(W / m) x round(H / m), the box by the same exact
     ratios), so the geometry is unchanged and the final bilinear step downscales by < 2.
     """
@@ -153,7 +153,7 @@ def crop_image(
         raise ValueError(f"image: expected shape (H, W, C), got {image.shape}")
     box = np.asarray(box, np.float64).reshape(4)
     factor = float(min(box[2], box[3])) / crop_size
-    if antialias and factor > _ANTIALIAS_FACTOR:
+    if antialias and factor > ANTIALIAS_FACTOR:
         m = math.floor(factor)  # the bilinear step then shrinks by factor / m < 2
         h, w = image.shape[:2]
         dsize = (max(1, round(w / m)), max(1, round(h / m)))
