@@ -17,6 +17,10 @@ Prints one JSON line: samples_per_s, ms_per_step (mean over `--steps` timed step
 analysis of the compiled step) and the achieved GFLOP/s, device, dtype, the final loss, and the
 machine's load while timing (other processes' CPU share, as the reference does).
 
+`--lift-batch=N` adds `lift`: `epoch_jax.lift` inference (the public API: jitted, the
+parameters traced, float32) on N poses at once: poses_per_s, ms (best of 5 means of 5 calls)
+and compile_s.
+
 `--breakdown` adds `breakdown_ms`: the same step's parts timed alone (each jitted on its own,
 so they do not add up exactly): `loss_grad` (the cycle, the losses and backward, no
 optimizer), `lifter_mlp_grad` (only the lifter's matrix products: the two chained MLP passes
@@ -118,6 +122,29 @@ def _time_ms(fn, *args, reps: int = 5, calls: int = 10) -> float:
     return round(1000.0 * best, 3)
 
 
+def lift_throughput(task, state, batch, n: int) -> dict:
+    """`epoch_jax.lift` on n poses (the training batch's poses and cameras, tiled)."""
+    from epoch_jax import inference
+
+    params = inference.LiftNetParams(
+        state.params,
+        {
+            **{k: getattr(task.model, k) for k in inference.MODEL_FIELDS},
+            "camera_model": task.model.camera_model,
+        },
+    )
+    reps = -(-n // batch["x2d"].shape[0])
+    tile = lambda a: jnp.concatenate([a] * reps)[:n]
+    x2d, cam = tile(batch["x2d"]), jax.tree.map(tile, batch["cam"])
+    fn = jax.jit(inference.lift)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(x2d, cam, params))
+    compile_s = time.perf_counter() - t0
+    ms = _time_ms(fn, x2d, cam, params, calls=5)
+    return {"batch": n, "poses_per_s": round(n / ms * 1000.0, 1), "ms": ms,
+            "compile_s": round(compile_s, 3)}  # fmt: skip
+
+
 def breakdown(task, state, batch, args) -> tuple[dict, dict]:
     """The step's parts timed alone (module docstring, `--breakdown`)."""
     from epoch_jax import losses
@@ -171,6 +198,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--flow-steps", type=int, default=REF_FLOW_STEPS)
     ap.add_argument("--flow-hidden", type=int, default=REF_FLOW_HIDDEN)
     ap.add_argument("--breakdown", action="store_true", help="also time the step's parts")
+    ap.add_argument("--lift-batch", type=int, default=0, help="also time lift() at this batch")
     args = ap.parse_args(argv)
 
     task, state, batch = build(
@@ -217,6 +245,8 @@ def main(argv=None) -> dict:
         raise FloatingPointError(f"non-finite loss {loss}")
     if args.breakdown:
         result["breakdown_ms"], result["matmul_gflops"] = breakdown(task, state, batch, args)
+    if args.lift_batch > 0:
+        result["lift"] = lift_throughput(task, state, batch, args.lift_batch)
     print(json.dumps(result))
     return result
 

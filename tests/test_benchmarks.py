@@ -43,12 +43,14 @@ def test_liftnet_step_breakdown_json():
             "--flow-steps=2",
             "--flow-hidden=16",
             "--breakdown",
+            "--lift-batch=20",
         ]
     )
     parts = result["breakdown_ms"]
     assert set(parts) == {"step", "loss_grad", "lifter_mlp_grad", "flow_grad", "optimizer"}
     assert all(v > 0 for v in parts.values())
     assert set(result["matmul_gflops"]) == {"forward", "input_grad", "weight_grad"}
+    assert result["lift"]["batch"] == 20 and result["lift"]["poses_per_s"] > 0
     # XLA's cost analysis counts the step's FLOPs: the lifter alone is 2 lifts x 3 (forward,
     # input and weight gradients) x 2 x batch x its multiply-adds.
     assert result["gflop_per_step"] > 0 and math.isfinite(result["samples_per_s"])
