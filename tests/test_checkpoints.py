@@ -163,6 +163,23 @@ def test_untyped_restore_falls_back_and_can_leave_the_files(saved, tmp_path, cor
     )
 
 
+def test_multi_process_fallback_waits_for_the_move_before_relisting(saved, tmp_path, monkeypatch):
+    # With several processes, process 0 moves the bad step; the others must not re-list the
+    # steps before it has (a barrier between the move and the reload).
+    directory, _ = _copy_of(saved, tmp_path)
+    _forge_checksums(directory / "3")
+    events = []
+    monkeypatch.setattr(
+        checkpoints,
+        "_sync_processes",
+        lambda name: events.append(("barrier", (directory / "3").exists())),
+    )
+    with checkpoints.Checkpointer(directory) as ckpt:
+        with pytest.warns(checkpoints.CorruptCheckpointWarning):
+            assert ckpt.restore(_state()).step == 2
+    assert events == [("barrier", False)]  # one barrier, after the move
+
+
 def test_no_restorable_checkpoint_raises_and_moves_nothing(saved, tmp_path):
     directory, _ = _copy_of(saved, tmp_path)
     other = {"params": {"w": jnp.zeros((5, 5))}}  # another model's state: nothing fits

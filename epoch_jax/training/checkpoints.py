@@ -276,6 +276,9 @@ class Checkpointer:
                     n += 1
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 shutil.move(src, dest)
+        # The other processes must list the steps only once process 0 has moved them; else
+        # they keep the bad step and disagree with process 0 on the next save.
+        _sync_processes(f"epoch_jax checkpoints move_aside {steps}")
         self._manager.reload()
 
     def wait(self) -> None:
@@ -315,6 +318,14 @@ class Checkpointer:
                 f"writing a checkpoint in {self.directory} failed while {what} "
                 f"({type(err).__name__}: {_first_line(err)}). Is the disk full? {resume}."
             ) from err
+
+
+def _sync_processes(name: str) -> None:
+    """A barrier of every process of the job (nothing to wait for with one process)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
 
 
 def _first_line(err: Exception, limit: int = 300) -> str:
