@@ -165,32 +165,18 @@ def load_regnet(workdir: str | os.PathLike, step: int | None = None):
       ValueError: the run is not a RegNet run, or its parameters do not fit its config.
       training.checkpoints.CheckpointError: no checkpoint could be restored.
     """
-    from epoch_jax.training import loop
-    from epoch_jax.training.checkpoints import CHECKPOINT_DIR, Checkpointer
+    from epoch_jax.training.checkpoints import CHECKPOINT_DIR, restore_run
 
     workdir = Path(workdir)
-    run = loop.read_run_config(workdir)
-    if run is None:
-        raise FileNotFoundError(f"{workdir / loop.CONFIG_FILE}: no run config in this workdir")
-    if run.get("model") != "regnet":
-        raise ValueError(f"{workdir} holds a run of model {run.get('model')!r}, not 'regnet'")
-    config = ml_collections.ConfigDict(run.get("config", {}))
-    model_config, settings = _run_settings(config)
-    ckpt_dir = (workdir / CHECKPOINT_DIR).resolve()
-    if not ckpt_dir.is_dir():  # Checkpointer would create it
-        raise FileNotFoundError(f"{ckpt_dir}: no checkpoints in this workdir")
-    with Checkpointer(ckpt_dir, async_save=False) as ckpt:
-        restored = ckpt.restore_untyped(step, move_aside=False)  # the run owns the directory
-    saved_model = restored.metadata.get("model", "regnet")
-    if saved_model != "regnet":
-        raise ValueError(f"{ckpt_dir} holds checkpoints of model {saved_model!r}, not 'regnet'")
+    run, restored = restore_run(workdir, "regnet", step)
+    model_config, settings = _run_settings(ml_collections.ConfigDict(run.get("config", {})))
     state = restored.state
     try:
         net, batch_stats = state["params"]["net"], state["batch_stats"]
     except (KeyError, TypeError):
         raise ValueError(
-            f"{ckpt_dir}: the checkpoints do not hold a RegNet train state (params with 'net', "
-            "batch_stats)"
+            f"{workdir / CHECKPOINT_DIR}: the checkpoints do not hold a RegNet train state "
+            "(params with 'net', batch_stats)"
         ) from None
     variables = jax.tree.map(jnp.asarray, {"params": net, "batch_stats": batch_stats})
     params = RegNetParams(variables, model_config, settings)

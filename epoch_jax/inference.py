@@ -97,23 +97,13 @@ def load_liftnet(workdir: str | os.PathLike, step: int | None = None):
         used; the run's directory is not modified).
       ValueError: the run is not a LiftNet run, or its parameters do not fit its config.
     """
-    from epoch_jax.training import loop
-    from epoch_jax.training.checkpoints import CHECKPOINT_DIR, Checkpointer
+    from epoch_jax.training.checkpoints import restore_run
 
     workdir = Path(workdir)
-    run = loop.read_run_config(workdir)
-    if run is None:
-        raise FileNotFoundError(f"{workdir / loop.CONFIG_FILE}: no run config in this workdir")
-    if run.get("model") != "liftnet":
-        raise ValueError(f"{workdir} holds a run of model {run.get('model')!r}, not 'liftnet'")
-    model_config = model_config_from_run(run.get("config", {}))
-    ckpt_dir = (workdir / CHECKPOINT_DIR).resolve()
-    if not ckpt_dir.is_dir():
-        raise FileNotFoundError(f"{ckpt_dir}: no checkpoints in this workdir")
     # Target-less (the optimizer and the flow prior, whose structure depends on the run, are
     # read but not needed), checksum-verified, falling back from a corrupt newest step.
-    with Checkpointer(ckpt_dir, async_save=False) as ckpt:
-        loaded = ckpt.restore_untyped(step, move_aside=False)  # the run owns the dir
+    run, loaded = restore_run(workdir, "liftnet", step)
+    model_config = model_config_from_run(run.get("config", {}))
     step, restored = loaded.step, loaded.state
     variables = jax.tree.map(jnp.asarray, restored["params"])
     params = LiftNetParams(variables, model_config)

@@ -320,6 +320,42 @@ class Checkpointer:
             ) from err
 
 
+def restore_run(
+    workdir: str | os.PathLike, model: str, step: int | None = None
+) -> tuple[dict, Restored]:
+    """A reader's restore of a training run (`load_liftnet`, `load_regnet`).
+
+    `workdir/config.json` must name `model`; the newest (or `step`) checkpoint of
+    `workdir/checkpoints/` is restored without a target (`Checkpointer.restore_untyped`:
+    checksums verified, a corrupt newest step skipped with a warning, the run's files left
+    alone) and its metadata must not name another model.
+
+    Returns:
+      (the run's config.json as a dict, `Restored` with the state as nested dicts).
+    Raises:
+      FileNotFoundError: no config.json, no checkpoints (or not `step`).
+      ValueError: the run or its checkpoints are of another model.
+      CheckpointError: no checkpoint could be restored.
+    """
+    from epoch_jax.training import loop  # loop imports this module
+
+    workdir = Path(workdir)
+    run = loop.read_run_config(workdir)
+    if run is None:
+        raise FileNotFoundError(f"{workdir / loop.CONFIG_FILE}: no run config in this workdir")
+    if run.get("model") != model:
+        raise ValueError(f"{workdir} holds a run of model {run.get('model')!r}, not {model!r}")
+    ckpt_dir = (workdir / CHECKPOINT_DIR).resolve()
+    if not ckpt_dir.is_dir():  # Checkpointer would create it
+        raise FileNotFoundError(f"{ckpt_dir}: no checkpoints in this workdir")
+    with Checkpointer(ckpt_dir, async_save=False) as ckpt:
+        restored = ckpt.restore_untyped(step, move_aside=False)  # the run owns the directory
+    saved = restored.metadata.get("model", model)
+    if saved != model:
+        raise ValueError(f"{ckpt_dir} holds checkpoints of model {saved!r}, not {model!r}")
+    return run, restored
+
+
 def _sync_processes(name: str) -> None:
     """A barrier of every process of the job (nothing to wait for with one process)."""
     if jax.process_count() > 1:
