@@ -17,10 +17,13 @@ load (other processes' CPU share while timing).
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib.util
 import json
 import os
 import time
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -37,20 +40,20 @@ ENCODERS = {
 MU_H_FRACTION = 0.35  # configs/regnet.py: regnet.mu_h_fraction
 
 
-def _foreign_cpu_frac(t_wall: float, own_cpu: float, busy: float) -> float:
-    ncpu = os.cpu_count() or 1
-    return round(max(0.0, busy - own_cpu) / (t_wall * ncpu), 4)
+@functools.cache
+def _liftnet_step_module():
+    """benchmarks/liftnet_step.py (not a package), for its /proc/stat reading."""
+    spec = importlib.util.spec_from_file_location(
+        "liftnet_step", Path(__file__).resolve().parent / "liftnet_step.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def _busy_s() -> float:
-    try:
-        with open("/proc/stat") as fh:
-            v = [int(x) for x in fh.readline().split()[1:]]
-    except OSError:
-        return float("nan")
-    idle = v[3] + (v[4] if len(v) > 4 else 0)
-    steal = v[7] if len(v) > 7 else 0
-    return (sum(v[:8]) - idle - steal) / os.sysconf("SC_CLK_TCK")
+def _cpu_busy_s() -> float:
+    """Machine-wide busy CPU seconds (liftnet_step.py's reading of /proc/stat)."""
+    return _liftnet_step_module()._cpu_busy_s()[0]
 
 
 def build_params(encoder: str, dim_l: int, seed: int = 0) -> end_to_end.EpochParams:
@@ -116,12 +119,13 @@ def main(argv=None) -> dict:
     jax.block_until_ready(fn(*single, params))
     compile_single_s = time.perf_counter() - t0
 
-    busy0, cpu0, t0 = _busy_s(), time.process_time(), time.perf_counter()
+    busy0, cpu0, t0 = _cpu_busy_s(), time.process_time(), time.perf_counter()
     for _ in range(args.steps):
         out = fn(*batched, params)
     jax.block_until_ready(out)
     dt = time.perf_counter() - t0
-    foreign = _foreign_cpu_frac(dt, time.process_time() - cpu0, _busy_s() - busy0)
+    own, busy = time.process_time() - cpu0, _cpu_busy_s() - busy0
+    foreign = round(max(0.0, busy - own) / (dt * (os.cpu_count() or 1)), 4)
 
     lat = []
     for _ in range(args.latency_calls):
