@@ -137,6 +137,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     elif arg == "mocap":
         config.data.name = "mocap"
         config.model.bone_length_mm = _CMU_BONE_MM
+    elif arg == "pred":
+        # The paper's "Pred" setting: LiftNet on RegNet's 2D and cameras (data/regnet_inputs.py)
+        # from the RegNet run train.py writes by default; the default's other settings.
+        config.data.input = "regnet"
+        config.data.regnet_workdir = "workdirs/regnet"
     elif arg == "tiny":
         # One device: the test suite runs with 8 fake CPU devices on 2 cores.
         config.parallel.num_devices = 1
@@ -155,6 +160,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.eval_batch_size = 64
     elif arg not in (None, ""):
         raise ValueError(
-            f"configs/liftnet.py: unknown preset {arg!r}; expected None, 'paper', 'mocap' or 'tiny'"
+            f"configs/liftnet.py: unknown preset {arg!r}; expected None, 'paper', 'mocap', "
+            "'pred' or 'tiny'"
         )
     return config

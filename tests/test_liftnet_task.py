@@ -49,6 +49,9 @@ def test_config_fields():
     }  # fmt: skip
     assert paper.data.name == "h36m" and paper.flow.workdir and paper.loss.bone_prior == "h36m"
     assert get_config("mocap").data.name == "mocap"
+    pred = get_config("pred")
+    assert pred.data.input == "regnet" and pred.data.regnet_workdir == "workdirs/regnet"
+    assert get_config().data.input == "gt"
     with pytest.raises(ValueError, match="unknown preset"):
         get_config("papr")
 
