@@ -226,7 +226,7 @@ def _points(name: str, points, dim: int) -> jax.Array:
     return points
 
 
-def _check_camera(cam: Any, name: str, batch_shape: tuple[int, ...]) -> None:
+def check_camera(cam: Any, name: str, batch_shape: tuple[int, ...]) -> None:
     """`cam` is a `Camera` whose batch shape broadcasts with `name`'s leading dims."""
     if not isinstance(cam, Camera):
         raise TypeError(f"cam: expected an epoch_jax.Camera, got {type(cam).__name__}")
@@ -242,14 +242,14 @@ def _check_camera(cam: Any, name: str, batch_shape: tuple[int, ...]) -> None:
 def to_camera_frame(points: jax.Array, cam: Camera) -> jax.Array:
     """(..., J, 3) world mm -> (..., J, 3) camera frame mm, `R X + t`."""
     points = _points("points", points, 3)
-    _check_camera(cam, "points", points.shape[:-2])
+    check_camera(cam, "points", points.shape[:-2])
     return jnp.einsum("...ij,...nj->...ni", cam.R, points) + cam.t[..., None, :]
 
 
 def from_camera_frame(points_cam: jax.Array, cam: Camera) -> jax.Array:
     """(..., J, 3) camera frame mm -> (..., J, 3) world mm, `R^T (Xc - t)`."""
     points_cam = _points("points_cam", points_cam, 3)
-    _check_camera(cam, "points_cam", points_cam.shape[:-2])
+    check_camera(cam, "points_cam", points_cam.shape[:-2])
     return jnp.einsum("...ji,...nj->...ni", cam.R, points_cam - cam.t[..., None, :])
 
 
@@ -279,7 +279,7 @@ def project(points: jax.Array, cam: Camera, min_depth: float = MIN_DEPTH_MM) -> 
 def back_project(x2d: jax.Array, depth: jax.Array, cam: Camera) -> jax.Array:
     """Exact inverse of `project` given depth: (..., J, 2) px, (..., J) mm -> (..., J, 3) world."""
     x2d, depth = _points("x2d", x2d, 2), jnp.asarray(_as_array("depth", depth))
-    _check_camera(cam, "x2d", x2d.shape[:-2])
+    check_camera(cam, "x2d", x2d.shape[:-2])
     if depth.shape != x2d.shape[:-1]:
         raise ValueError(f"depth: expected shape {tuple(x2d.shape[:-1])}, got {depth.shape}")
     ray = (x2d - cam.c[..., None, :]) / cam.f[..., None, :]
@@ -306,7 +306,7 @@ def weak_back_project(
     (..., J, 2) px, (..., J) mm -> (..., J, 3) world mm.
     """
     x2d, depth = _points("x2d", x2d, 2), jnp.asarray(_as_array("depth", depth))
-    _check_camera(cam, "x2d", x2d.shape[:-2])
+    check_camera(cam, "x2d", x2d.shape[:-2])
     if depth.shape != x2d.shape[:-1]:
         raise ValueError(f"depth: expected shape {tuple(x2d.shape[:-1])}, got {depth.shape}")
     ray = (x2d - cam.c[..., None, :]) / cam.f[..., None, :]

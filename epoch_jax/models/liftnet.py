@@ -82,18 +82,6 @@ def _check_x2d(x2d: jax.Array, num_joints: int) -> None:
         raise ValueError(f"x2d: expected shape (..., {num_joints}, 2), got {tuple(x2d.shape)}")
 
 
-def _check_camera(cam: Camera, x2d: jax.Array) -> None:
-    if not isinstance(cam, Camera):
-        raise TypeError(f"cam: expected an epoch_jax.Camera, got {type(cam).__name__}")
-    try:
-        jnp.broadcast_shapes(cam.batch_shape, x2d.shape[:-2])
-    except ValueError:
-        raise ValueError(
-            f"cam: batch shape {cam.batch_shape} does not broadcast against the poses' "
-            f"{tuple(x2d.shape[:-2])}"
-        ) from None
-
-
 def rays(x2d: jax.Array, cam: Camera) -> jax.Array:
     """(..., J, 2) px -> (..., J, 2) normalised image-plane coordinates `(x - c) / f`."""
     return (x2d - cam.c[..., None, :]) / cam.f[..., None, :]
@@ -281,7 +269,7 @@ def lift(
     """(..., J, 2) px + Camera -> (..., J, 3) world mm: the back-projection at LiftNet's depths."""
     x2d = jnp.asarray(x2d, jnp.float32)
     _check_x2d(x2d, model.num_joints)
-    _check_camera(cam, x2d)
+    camera.check_camera(cam, "x2d", x2d.shape[:-2])
     x2d, cam = _broadcast(x2d, cam)
     _, back_project = camera.projection_fns(model.camera_model)
     return back_project(x2d, model.apply(params, x2d, cam, root_depth), cam)
