@@ -207,6 +207,20 @@ def limbs_loss(y: jax.Array) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------- total
+def check_weights(
+    weights: Mapping[str, Any], expected: Mapping[str, float], flow_prior: Any
+) -> dict[str, float]:
+    """A loss's weights as floats: every key of `expected` present, and a flow prior given
+    unless `w_nf` is 0 (shared by `liftnet_loss` and `models.regnet.regnet_loss`)."""
+    missing = [k for k in expected if k not in weights]
+    if missing:
+        raise ValueError(f"weights: missing {missing} (expected keys {list(expected)})")
+    w = {k: float(weights[k]) for k in expected}
+    if flow_prior is None and w.get("w_nf", 0.0) != 0.0:
+        raise ValueError("flow_prior: required when weights['w_nf'] != 0 (got None)")
+    return w
+
+
 def liftnet_loss(
     out: Any,
     flow_prior: Mapping[str, Any] | None,
@@ -229,12 +243,7 @@ def liftnet_loss(
       (total, terms): terms holds every term unweighted ("l2d", "l3d", "nf", "bone", "limbs",
       "def", and "sup" when supervised).
     """
-    missing = [k for k in DEFAULT_WEIGHTS if k not in weights]
-    if missing:
-        raise ValueError(f"weights: missing {missing} (expected keys {list(DEFAULT_WEIGHTS)})")
-    w = {k: float(weights[k]) for k in DEFAULT_WEIGHTS}
-    if flow_prior is None and w["w_nf"] != 0.0:
-        raise ValueError("flow_prior: required when weights['w_nf'] != 0 (got None)")
+    w = check_weights(weights, DEFAULT_WEIGHTS, flow_prior)
     terms = {
         "l2d": l2d(out.x_hat, out.x_tilde),
         "l3d": l3d(out.y_hat_r, out.y_tilde_r),

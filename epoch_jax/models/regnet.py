@@ -355,12 +355,7 @@ def regnet_loss(
     """
     from epoch_jax import losses, rle
 
-    missing = [k for k in DEFAULT_WEIGHTS if k not in weights]
-    if missing:
-        raise ValueError(f"weights: missing {missing} (expected keys {list(DEFAULT_WEIGHTS)})")
-    w = {k: float(weights[k]) for k in DEFAULT_WEIGHTS}
-    if flow_prior is None and w["w_nf"] != 0.0:
-        raise ValueError("flow_prior: required when weights['w_nf'] != 0 (got None)")
+    w = losses.check_weights(weights, DEFAULT_WEIGHTS, flow_prior)
     if joint_weight is None:
         joint_weight = jnp.broadcast_to(
             rle_joint_weights(out.x_hat.shape[-2]), out.x_hat.shape[:-1]
