@@ -8,6 +8,7 @@ import types
 import chex
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
@@ -218,3 +219,23 @@ def test_load_data_keeps_the_2d_poses(monkeypatch, task):
     fake.make_lifting_data = lambda cfg, split: {"x2d": bad}
     with pytest.raises(ValueError, match="1 poses with NaN"):
         task.load_data(config)
+
+
+def test_prior_for_a_config(tmp_path):
+    # The L_NF prior LiftNet and RegNet share: off with w_nf = 0, a flow run's prior (over
+    # 17 x 2 values only), else a clear error.
+    from epoch_jax.training import flow_task
+
+    config = ml_collections.ConfigDict(
+        {"loss": {"w_nf": 0.0}, "flow": {"workdir": "", "quick_steps": 0}}
+    )
+    key = jax.random.key(0)
+    assert flow_task.prior_for(config, key, None, "Test", warn=False) is None
+    config.loss.w_nf = 1.0
+    with pytest.raises(ValueError, match="L_NF needs a flow prior"):
+        flow_task.prior_for(config, key, None, "Test", warn=False)
+    wrong = flows.make_prior(flows.init(key, 6, 1, 8), low=0.0, span=1.0)
+    flows.save_prior(tmp_path / flows.PRIOR_FILENAME, wrong)
+    config.flow.workdir = str(tmp_path)
+    with pytest.raises(ValueError, match=r"expected a flow over 34 values .*got 6"):
+        flow_task.prior_for(config, key, None, "Test", warn=False)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -282,3 +283,48 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
         steps, float(m["loss"]) if steps else float("nan"), prior["low"], prior["span"],
     )  # fmt: skip
     return prior
+
+
+class NoFlowPriorWarning(UserWarning):
+    """A model trains with a quick stand-in instead of a flow run's prior."""
+
+
+def prior_for(
+    config: ml_collections.ConfigDict, key: jax.Array, x2d: np.ndarray, who: str, *, warn: bool
+) -> dict | None:
+    """The frozen L_NF prior of a LiftNet or RegNet config, or None when the term is off.
+
+    `config.flow.workdir` names a flow run (`python train.py --model=flow`) whose
+    `flow_prior.npz` is loaded (it must be over 17 x 2 values); without one a quick stand-in is
+    fitted on `x2d` (`quick_flow_prior`, `flow.quick_steps` > 0), logged as a warning and, with
+    `warn`, also raised as a `NoFlowPriorWarning`; `loss.w_nf = 0` needs none. `who` names the
+    model in the messages.
+    """
+    fc = config.flow
+    if float(config.loss.w_nf) == 0.0:
+        _log.info("%s: loss.w_nf = 0, no flow prior", who)
+        return None
+    if fc.workdir:
+        prior = flows.load_prior_from_workdir(fc.workdir)
+        dim = flows.flow_dim(prior["params"])
+        if dim != 2 * skeleton.NUM_JOINTS:
+            raise ValueError(
+                f"config.flow.workdir={fc.workdir}: expected a flow over "
+                f"{2 * skeleton.NUM_JOINTS} values (17 joints x 2), got {dim}"
+            )
+        _log.info("%s: flow prior from %s (%s)", who, fc.workdir, prior.get("config"))
+        return prior
+    if int(fc.quick_steps) > 0:
+        message = (
+            f"{who}: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
+            f"({int(fc.quick_steps)} steps on the training 2D poses, fitted now). For the real "
+            "prior, train one (`python train.py --model=flow`) and set --config.flow.workdir."
+        )
+        if warn:
+            warnings.warn(message, NoFlowPriorWarning, stacklevel=3)
+        _log.warning(message)
+        return quick_flow_prior(x2d, key, fc)
+    raise ValueError(
+        "config.flow: L_NF needs a flow prior: set flow.workdir to a flow run, or "
+        "flow.quick_steps > 0 for a quick stand-in, or loss.w_nf = 0 to train without L_NF"
+    )

@@ -40,11 +40,11 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, evaluation, flows, losses, metrics, skeleton
+from epoch_jax import camera, cycle, evaluation, losses, metrics, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.models import liftnet
 from epoch_jax.training import precision
-from epoch_jax.training.flow_task import make_optimizer, quick_flow_prior
+from epoch_jax.training.flow_task import make_optimizer, prior_for
 from epoch_jax.training.state import TrainState
 
 LIFTED_PNG = "liftnet_lifted.png"
@@ -117,15 +117,6 @@ def _lifting_split(data: Any, split: str) -> dict:
     return {"x2d": x2d, "y3d": y3d, "cam": cam}
 
 
-def _check_flow_dim(prior: dict, source: str) -> None:
-    dim = flows.flow_dim(prior["params"])
-    if dim != 2 * skeleton.NUM_JOINTS:
-        raise ValueError(
-            f"{source}: expected a flow over {2 * skeleton.NUM_JOINTS} values (17 joints x 2), "
-            f"got {dim}"
-        )
-
-
 class LiftNetTask:
     """LiftNet as a `training.task.Task`."""
 
@@ -166,27 +157,7 @@ class LiftNetTask:
     # ------------------------------------------------------------------ state
     def flow_prior(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
         """The frozen prior for L_NF, or None when the term is off (module docstring)."""
-        fc = config.flow
-        if float(config.loss.w_nf) == 0.0:
-            _log.info("LiftNet: loss.w_nf = 0, no flow prior")
-            return None
-        if fc.workdir:
-            prior = flows.load_prior_from_workdir(fc.workdir)
-            _check_flow_dim(prior, f"config.flow.workdir={fc.workdir}")
-            _log.info("LiftNet: flow prior from %s (%s)", fc.workdir, prior["config"])
-            return prior
-        if int(fc.quick_steps) > 0:
-            _log.warning(
-                "LiftNet: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
-                "(%d steps on the training 2D poses, fitted now). For the real prior, train one "
-                "(`python train.py --model=flow`) and set --config.flow.workdir.",
-                int(fc.quick_steps),
-            )
-            return quick_flow_prior(train["x2d"], key, fc)
-        raise ValueError(
-            "config.flow: L_NF needs a flow prior: set flow.workdir to a flow run, or "
-            "flow.quick_steps > 0 for a quick stand-in, or loss.w_nf = 0 to train without L_NF"
-        )
+        return prior_for(config, key, train["x2d"], "LiftNet", warn=False)
 
     @staticmethod
     def bone_prior(config: ml_collections.ConfigDict, train: dict) -> jax.Array | None:

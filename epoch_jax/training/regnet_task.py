@@ -41,7 +41,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import warnings
 from pathlib import Path
 
 import jax
@@ -50,20 +49,20 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, flows, losses, metrics, rle, skeleton
+from epoch_jax import camera, cycle, losses, metrics, rle, skeleton
 from epoch_jax.data import images as image_data
 from epoch_jax.models import regnet
-from epoch_jax.training.flow_task import make_optimizer, quick_flow_prior
+from epoch_jax.training.flow_task import (  # noqa: F401 (NoFlowPriorWarning: re-exported)
+    NoFlowPriorWarning,
+    make_optimizer,
+    prior_for,
+)
 from epoch_jax.training.state import TrainState
 
 PREDICTIONS_PNG = "regnet_predictions.png"
 SUMMARY_JSON = "regnet_summary.json"
 
 _log = logging.getLogger(__name__)
-
-
-class NoFlowPriorWarning(UserWarning):
-    """RegNet trains without a flow prior from a flow run (a quick stand-in, or no L_NF)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,27 +157,7 @@ class RegNetTask:
     # ------------------------------------------------------------------ state
     def flow_prior(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
         """The frozen prior for L_NF, or None when the term is off (module docstring)."""
-        fc = config.flow
-        if float(config.loss.w_nf) == 0.0:
-            _log.info("RegNet: loss.w_nf = 0, no flow prior")
-            return None
-        if fc.workdir:
-            prior = flows.load_prior_from_workdir(fc.workdir)
-            _log.info("RegNet: flow prior from %s", fc.workdir)
-            return prior
-        if int(fc.quick_steps) > 0:
-            message = (
-                f"RegNet: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
-                f"fitted for {int(fc.quick_steps)} steps on the training 2D labels; for real "
-                "runs train one (`python train.py --model=flow`) and set config.flow.workdir."
-            )
-            warnings.warn(message, NoFlowPriorWarning, stacklevel=2)
-            _log.warning(message)
-            return quick_flow_prior(train["x2d"], key, fc)
-        raise ValueError(
-            "config.flow: L_NF needs a flow prior: set flow.workdir to a flow run, or "
-            "flow.quick_steps > 0 for a quick stand-in, or loss.w_nf = 0 to train without L_NF"
-        )
+        return prior_for(config, key, train["x2d"], "RegNet", warn=True)
 
     def init_state(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
         """Fresh RegNet (encoder weights from config.encoder.weights_path if set), RLE flow,
