@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import jax
@@ -36,17 +37,6 @@ DEFAULT_BATCH_SIZE = 64
 _log = logging.getLogger(__name__)
 
 
-def _regnet_run_data_config(workdir: Path) -> ml_collections.ConfigDict:
-    from epoch_jax.training import loop
-
-    run = loop.read_run_config(workdir)
-    if run is None:
-        raise FileNotFoundError(f"{workdir / loop.CONFIG_FILE}: no run config in this workdir")
-    if run.get("model") != "regnet":
-        raise ValueError(f"{workdir} holds a run of model {run.get('model')!r}, not 'regnet'")
-    return ml_collections.ConfigDict(run["config"]["data"])
-
-
 def lifting_data(
     regnet_workdir: str | os.PathLike,
     split: str,
@@ -55,16 +45,26 @@ def lifting_data(
     progress: bool = False,
 ) -> dict:
     """Lifting data `{"x2d", "y3d", "cam"}` (module docstring) for one split of a RegNet run's
-    image dataset.
+    image dataset (`lifting_splits` for several: the run is then loaded once)."""
+    return lifting_splits(regnet_workdir, [split], batch_size=batch_size, progress=progress)[split]
+
+
+def lifting_splits(
+    regnet_workdir: str | os.PathLike,
+    splits: Sequence[str],
+    *,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+    progress: bool = False,
+) -> dict[str, dict]:
+    """`{split: lifting data}` for the given splits of a RegNet run's image dataset; the run is
+    restored and its estimator compiled once.
 
     Raises:
-      ValueError: `regnet_workdir` is empty or not a RegNet run.
+      ValueError: `regnet_workdir` is empty or not a RegNet run, or a split has no images.
       FileNotFoundError: no run config or no checkpoint there.
     """
-    from tqdm.auto import tqdm
-
     from epoch_jax import end_to_end
-    from epoch_jax.data import images
+    from epoch_jax.training import loop
 
     if not str(regnet_workdir):
         raise ValueError(
@@ -72,14 +72,30 @@ def lifting_data(
             "--model=regnet --workdir=DIR, then --config.data.regnet_workdir=DIR)"
         )
     workdir = Path(regnet_workdir)
-    data_config = _regnet_run_data_config(workdir)
-    params, meta = end_to_end.load_regnet(workdir)
+    params, meta = end_to_end.load_regnet(workdir)  # checks that this is a RegNet run
+    data_config = ml_collections.ConfigDict(loop.read_run_config(workdir)["config"]["data"])
+    fn = jax.jit(end_to_end.regnet_from_crops)
+    out = {}
+    for split in splits:
+        out[split] = _estimates(fn, params, data_config, split, batch_size, progress)
+        _log.info(
+            "RegNet inputs: %d %s poses from %s (step %s)",
+            len(out[split]["x2d"]), split, workdir, meta.get("step"),
+        )  # fmt: skip
+    return out
+
+
+def _estimates(fn, params, data_config, split: str, batch_size: int, progress: bool) -> dict:
+    """One split through the jitted RegNet `fn`, in fixed-size (padded) batches."""
+    from tqdm.auto import tqdm
+
+    from epoch_jax.data import images
+
     data = images.make_image_data(data_config, split)
     n = len(data["y3d"])
     if n == 0:
-        raise ValueError(f"{workdir}: the RegNet run's {split!r} split has no images")
+        raise ValueError(f"the RegNet run's {split!r} split has no images")
     batch_size = max(1, min(int(batch_size), n))
-    fn = jax.jit(end_to_end.regnet_from_crops)
     x2d, y3d, cams = [], [], []
     bar = tqdm(total=n, desc=f"RegNet estimates ({split})", unit="img", disable=not progress)
     for start in range(0, n, batch_size):
@@ -99,10 +115,8 @@ def lifting_data(
         cams.append(jax.tree.map(lambda a, m=m: np.asarray(a)[:m], out.cam))
         bar.update(m)
     bar.close()
-    cam = jax.tree.map(lambda *a: np.concatenate(a).astype(np.float32), *cams)
-    _log.info("RegNet inputs: %d %s poses from %s (step %s)", n, split, workdir, meta.get("step"))
     return {
         "x2d": np.concatenate(x2d).astype(np.float32),
         "y3d": np.concatenate(y3d).astype(np.float32),
-        "cam": cam,
+        "cam": jax.tree.map(lambda *a: np.concatenate(a).astype(np.float32), *cams),
     }

@@ -137,15 +137,16 @@ class LiftNetTask:
             raise ValueError(
                 f"config.data.input: expected one of {regnet_inputs.INPUTS}, got {source!r}"
             )
-        if source == "regnet":
-            make = lambda split: regnet_inputs.lifting_data(
-                config.data.get("regnet_workdir", ""), split, progress=True
-            )  # fmt: skip
-        else:
-            make = lambda split: pipeline.make_lifting_data(config.data, split)
-        train = _lifting_split(make("train"), "train")
         val_split = config.data.get("val_split", "val")
-        val = _lifting_split(make(val_split), val_split) if val_split else None
+        splits = ["train", val_split] if val_split else ["train"]
+        if source == "regnet":  # one restore of the RegNet run for every split
+            raw = regnet_inputs.lifting_splits(
+                config.data.get("regnet_workdir", ""), splits, progress=True
+            )
+        else:
+            raw = {split: pipeline.make_lifting_data(config.data, split) for split in splits}
+        train = _lifting_split(raw["train"], "train")
+        val = _lifting_split(raw[val_split], val_split) if val_split else None
         n = train["x2d"].shape[0]
         _log.info(
             "LiftNet: %d training poses; %d steps of %d = %.1f epochs",
