@@ -102,6 +102,36 @@ def build(
     return task, state, jax.device_put(data)
 
 
+def timed_steps(step, state, batch, key, warmup: int, steps: int):
+    """Run `warmup` untimed then `steps` timed calls of a compiled train step.
+
+    Returns (state, the last loss, {"seconds", "foreign_cpu_frac", "steal_frac"}): the wall
+    time of the timed steps and the machine's load meanwhile (other processes' CPU share and
+    the hypervisor's steal, as fractions of all cores).
+    """
+    for _ in range(warmup):
+        state, metrics = step(state, batch, key)
+    jax.block_until_ready(state)
+    busy0, steal0 = _cpu_busy_s()
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    for _ in range(steps):
+        state, metrics = step(state, batch, key)
+    loss = float(metrics["loss"])  # waits for the last step
+    dt = time.perf_counter() - t0
+    own_cpu = time.process_time() - cpu0
+    busy1, steal1 = _cpu_busy_s()
+    ncpu = os.cpu_count() or 1
+    return (
+        state,
+        loss,
+        {
+            "seconds": dt,
+            "foreign_cpu_frac": round(max(0.0, (busy1 - busy0) - own_cpu) / (dt * ncpu), 4),
+            "steal_frac": round((steal1 - steal0) / (dt * ncpu), 4),
+        },
+    )
+
+
 def _cost_flops(compiled) -> float:
     """XLA's FLOP count of a compiled function (NaN when the backend gives none)."""
     cost = compiled.cost_analysis()
@@ -210,19 +240,8 @@ def main(argv=None) -> dict:
     compiled = step.lower(state, batch, key).compile()
     compile_s = time.perf_counter() - t0
     gflop = _cost_flops(compiled) / 1e9
-    for _ in range(args.warmup):
-        state, metrics = compiled(state, batch, key)
-    jax.block_until_ready(state)
-    busy0, steal0 = _cpu_busy_s()
-    cpu0 = time.process_time()
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        state, metrics = compiled(state, batch, key)
-    loss = float(metrics["loss"])  # waits for the last step
-    dt = time.perf_counter() - t0
-    own_cpu = time.process_time() - cpu0
-    busy1, steal1 = _cpu_busy_s()
-    ncpu = os.cpu_count() or 1
+    state, loss, timing = timed_steps(compiled, state, batch, key, args.warmup, args.steps)
+    dt = timing["seconds"]
     device = jax.devices()[0]
     result = {
         "framework": "jax",
@@ -238,8 +257,8 @@ def main(argv=None) -> dict:
         "final_loss": round(loss, 5),
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
         "jax": jax.__version__,
-        "foreign_cpu_frac": round(max(0.0, (busy1 - busy0) - own_cpu) / (dt * ncpu), 4),
-        "steal_frac": round((steal1 - steal0) / (dt * ncpu), 4),
+        "foreign_cpu_frac": timing["foreign_cpu_frac"],
+        "steal_frac": timing["steal_frac"],
     }
     if not np.isfinite(loss):
         raise FloatingPointError(f"non-finite loss {loss}")

@@ -66,19 +66,8 @@ def worker(args) -> dict:
     t0 = time.perf_counter()
     step = dp.jit_train_step(task.train_step, state).lower(state, batch, key).compile()
     compile_s = time.perf_counter() - t0
-    for _ in range(args.warmup):
-        state, _ = step(state, batch, key)
-    jax.block_until_ready(state)
-    busy0, steal0 = bench._cpu_busy_s()
-    cpu0 = time.process_time()
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        state, metrics = step(state, batch, key)
-    loss = float(metrics["loss"])  # waits for the last step
-    dt = time.perf_counter() - t0
-    own_cpu = time.process_time() - cpu0
-    busy1, steal1 = bench._cpu_busy_s()
-    ncpu = os.cpu_count() or 1
+    state, loss, timing = bench.timed_steps(step, state, batch, key, args.warmup, args.steps)
+    dt = timing["seconds"]
     device = dp.mesh.devices.flat[0]
     if not np.isfinite(loss):
         raise FloatingPointError(f"non-finite loss {loss}")
@@ -94,10 +83,10 @@ def worker(args) -> dict:
         "final_loss": round(loss, 5),
         "dtype": str(np.dtype(task.model.dtype)),
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
-        "cpu_cores": ncpu,
+        "cpu_cores": os.cpu_count() or 1,
         "jax": jax.__version__,
-        "foreign_cpu_frac": round(max(0.0, (busy1 - busy0) - own_cpu) / (dt * ncpu), 4),
-        "steal_frac": round((steal1 - steal0) / (dt * ncpu), 4),
+        "foreign_cpu_frac": timing["foreign_cpu_frac"],
+        "steal_frac": timing["steal_frac"],
     }
 
 
