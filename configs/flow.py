@@ -24,10 +24,17 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
 
     # Training poses: `epoch_jax.data.pipeline.make_lifting_data(config.data, split)`; the
     # flow only reads their 2D poses ("x2d", pixels). Default: the embedded synthetic poses
-    # through random cameras. E.g. `--config.data.name=mocap --config.data.path=<npz>
-    # --config.data.rig=random --config.data.cameras_per_pose=8` for mocap data.
+    # through random cameras, e.g. `--config.data.name=mocap --config.data.path=<npz>` for
+    # mocap data. Rendered data (synthetic, mocap) go through random cameras, four per pose,
+    # not a fixed rig: LiftNet scores its lifts rotated to every azimuth, and through the four
+    # Human3.6M cameras the CMU dev subjects (who keep their heading) are rarely seen from the
+    # side, so such a prior calls true side views implausible (-log p 2.6x the frontal one)
+    # and LiftNet learns to flatten the legs (PA-MPJPE 34.1 mm against 26.0 with this prior,
+    # BENCHMARKS.md). Datasets with their own 2D (h36m, ...) ignore the rig.
     config.data = pipeline.default_data_config()
     config.data.name = "synthetic"
+    config.data.rig = "random"
+    config.data.cameras_per_pose = 4
     config.data.val_split = "val"  # "" or None: no validation set
 
     config.flow = ml_collections.ConfigDict()

@@ -93,6 +93,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.flow.quick_batch_size = 256
     config.flow.quick_lr = 1e-3
     config.flow.noise_std = 0.01  # as configs/flow.py
+    # The stand-in's 2D poses: "random" renders a fixed rig's training split again through
+    # random cameras so that the prior knows the side views the cycle rotates to
+    # (LiftNetTask.prior_views); "" fits it on the training 2D as they are.
+    config.flow.quick_rig = "random"
+    config.flow.quick_cameras_per_pose = 4  # as many views as the Human3.6M rig
 
     # ------------------------------------------------------------------ optimisation
     # AdamW lr 2e-4, weight decay 1e-5 (paper). No schedule is given; a short warmup, then a

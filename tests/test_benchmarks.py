@@ -70,3 +70,27 @@ def test_epoch_e2e_json():
     )
     assert result["images_per_s"] > 0 and result["latency_ms"] > 0
     assert result["crop_px"] == 64 and result["batch"] == 2
+
+
+def test_prior_views_json_and_plot(tmp_path):
+    """One curve per prior, one value per angle, finite, and not flat: turning a pose changes
+    its 2D and so its score."""
+    import jax
+
+    from epoch_jax import flows
+
+    workdir = tmp_path / "flow"
+    workdir.mkdir()
+    params = flows.init(jax.random.key(0), num_steps=1, hidden=8)
+    flows.save_prior(workdir / flows.PRIOR_FILENAME, flows.make_prior(params, 0.0, 1.0))
+    png = tmp_path / "views.png"
+    result = _load("prior_views").main(
+        [f"--flow={workdir}", "--data-name=synthetic", "--num-poses=16",
+         "--angles=0:360:90", f"--png={png}"]
+    )  # fmt: skip
+    assert result["angles_deg"] == [0.0, 90.0, 180.0, 270.0] and result["num_poses"] == 16
+    assert list(result["priors"]) == [str(workdir)]
+    curve = result["priors"][str(workdir)]["mean"]
+    assert len(curve) == 4 and all(math.isfinite(v) for v in curve)
+    assert len(set(curve)) > 1
+    assert png.stat().st_size > 0

@@ -131,6 +131,42 @@ def test_step_variants_trace_once(run):
     np.testing.assert_allclose(metrics["loss"], metrics["sup"], rtol=1e-6)  # w_3d = 1
 
 
+def test_quick_prior_views_cover_every_azimuth(tmp_path):
+    """A fixed rig's training split is rendered again through random cameras for the stand-in
+    prior (LiftNetTask.prior_views); random-rig data and `quick_rig = ""` keep the 2D as is."""
+    from epoch_jax import skeleton
+    from epoch_jax.data import mocap, pipeline, synthetic
+
+    poses = synthetic.sample_poses(0, 50)
+    poses = poses + np.array([0.0, 0.0, 1000.0 - poses[:, :, 2].min()], np.float32)
+    path = tmp_path / "m.npz"
+    mocap.save_npz(
+        path, [poses[:40], poses[40:]], seq_name=["a", "b"], subject=["s", "t"],
+        split=["train", "val"], fps=[20.0, 20.0],
+    )  # fmt: skip
+    config = get_config("mocap")
+    config.data.path = str(path)
+    train = pipeline.make_lifting_data(config.data, "train")
+    views = liftnet_task.LiftNetTask.prior_views(config, train)
+    assert views.shape[1:] == (skeleton.NUM_JOINTS, 2)
+    # Four random cameras per pose (a few may leave the image), not the four H36M ones.
+    assert 0.9 * 4 * 40 <= views.shape[0] <= 4 * 40 and views.shape != train["x2d"].shape
+
+    def facing(x2d):  # the 2D hip vector's x extent over its length: 0 in a side view
+        hips = x2d[:, skeleton.HIPS[1]] - x2d[:, skeleton.HIPS[0]]
+        return np.abs(hips[:, 0]) / np.linalg.norm(hips, axis=-1)
+
+    assert np.min(facing(views)) < 0.2 < 0.8 < np.max(facing(views))
+    config.flow.quick_rig = ""
+    assert liftnet_task.LiftNetTask.prior_views(config, train) is train["x2d"]
+    synthetic_config = get_config("tiny")
+    same = {"x2d": np.zeros((3, 17, 2), np.float32)}
+    assert liftnet_task.LiftNetTask.prior_views(synthetic_config, same) is same["x2d"]
+    config.flow.quick_rig = "h36m"
+    with pytest.raises(ValueError, match="quick_rig"):
+        liftnet_task.LiftNetTask.prior_views(config, train)
+
+
 def test_settings_errors():
     config = get_config("tiny")
     config.supervision = "some"

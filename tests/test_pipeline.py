@@ -136,6 +136,15 @@ def test_mocap_is_placed_and_rendered_through_the_rig(tmp_path):
     assert rand["x2d"].shape[0] <= 40
 
 
+def test_rig_of_resolves_auto_per_dataset():
+    assert pipeline.rig_of(_small()) == "random"
+    assert pipeline.rig_of(_small(rig="h36m")) == "h36m"
+    assert pipeline.rig_of({"name": "mocap"}) == "h36m"
+    assert pipeline.rig_of({"name": "mocap", "rig": "random"}) == "random"
+    for name in ("h36m", "mpi_inf_3dhp", "3dpw"):  # their own cameras and 2D
+        assert pipeline.rig_of({"name": name, "rig": "random"}) is None
+
+
 def test_camera_noise_perturbs_only_the_given_camera(tmp_path):
     exact = pipeline.make_lifting_data(_small(), "val")
     cfg = _small()

@@ -41,6 +41,7 @@ from epoch_jax.data import cameras, mocap, render, synthetic
 log = logging.getLogger(__name__)
 
 DATASETS: tuple[str, ...] = ("synthetic", "mocap", "h36m", "mpi_inf_3dhp", "3dpw")
+_RENDERED = ("synthetic", "mocap")  # 2D rendered here from 3D poses (the rest: loaders)
 # Modules of the real-dataset loaders, imported lazily by name.
 _LOADER_MODULES = {
     "h36m": "epoch_jax.data.h36m",
@@ -140,6 +141,18 @@ def _split_id(split: str) -> int:
     return 3 + zlib.crc32(split.encode()) % 997
 
 
+def rig_of(config_data) -> str | None:
+    """The rig the 2D poses of `config_data` are rendered through: "random" or "h36m" for the
+    rendered datasets (synthetic, mocap; `rig = "auto"` resolved), None for the datasets that
+    come with their own cameras and 2D (h36m, mpi_inf_3dhp, 3dpw)."""
+    cfg = resolve_config(config_data)
+    if cfg["name"] not in _RENDERED:
+        return None
+    if cfg["rig"] == "auto":
+        return "random" if cfg["name"] == "synthetic" else "h36m"
+    return cfg["rig"]
+
+
 def _render_through(poses: np.ndarray, cfg: dict, rig: str, rng: np.random.Generator) -> dict:
     if rig == "h36m":
         return render.render(
@@ -237,8 +250,7 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             proportion_jitter=float(syn["proportion_jitter"]),
             mode_weights=tuple(syn["mode_weights"]),
         )
-        rig = "random" if cfg["rig"] == "auto" else cfg["rig"]
-        data = _render_through(poses, cfg, rig, np.random.default_rng([seed, sid, 1]))
+        data = _render_through(poses, cfg, rig_of(cfg), np.random.default_rng([seed, sid, 1]))
         data["seq_index"] = data["frame"].copy()
         drops = data.pop("drops")
         num_poses = poses.shape[0]
@@ -250,8 +262,7 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             centre_xy=tuple(cfg["placement_centre_xy"]),
             mode=cfg["placement"],
         )
-        rig = "h36m" if cfg["rig"] == "auto" else cfg["rig"]
-        data = _render_through(poses, cfg, rig, np.random.default_rng([seed, sid, 1]))
+        data = _render_through(poses, cfg, rig_of(cfg), np.random.default_rng([seed, sid, 1]))
         data["seq_index"] = mo.seq_index[data["frame"]]
         drops = {**data.pop("drops"), "nan_frames_at_load": int(mo.dropped.get("nan", 0))}
         num_poses = mo.num_frames

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -290,15 +291,21 @@ class NoFlowPriorWarning(UserWarning):
 
 
 def prior_for(
-    config: ml_collections.ConfigDict, key: jax.Array, x2d: np.ndarray, who: str, *, warn: bool
+    config: ml_collections.ConfigDict,
+    key: jax.Array,
+    x2d: np.ndarray | Callable[[], np.ndarray],
+    who: str,
+    *,
+    warn: bool,
 ) -> dict | None:
     """The frozen L_NF prior of a LiftNet or RegNet config, or None when the term is off.
 
     `config.flow.workdir` names a flow run (`python train.py --model=flow`) whose
     `flow_prior.npz` is loaded (it must be over 17 x 2 values); without one a quick stand-in is
     fitted on `x2d` (`quick_flow_prior`, `flow.quick_steps` > 0), logged as a warning and, with
-    `warn`, also raised as a `NoFlowPriorWarning`; `loss.w_nf = 0` needs none. `who` names the
-    model in the messages.
+    `warn`, also raised as a `NoFlowPriorWarning`; `loss.w_nf = 0` needs none. `x2d` may be a
+    zero-argument callable, called only when the stand-in is fitted (its poses can cost a
+    rendering). `who` names the model in the messages.
     """
     fc = config.flow
     if float(config.loss.w_nf) == 0.0:
@@ -323,7 +330,7 @@ def prior_for(
         if warn:
             warnings.warn(message, NoFlowPriorWarning, stacklevel=3)
         _log.warning(message)
-        return quick_flow_prior(x2d, key, fc)
+        return quick_flow_prior(x2d() if callable(x2d) else x2d, key, fc)
     raise ValueError(
         "config.flow: L_NF needs a flow prior: set flow.workdir to a flow run, or "
         "flow.quick_steps > 0 for a quick stand-in, or loss.w_nf = 0 to train without L_NF"

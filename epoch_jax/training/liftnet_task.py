@@ -158,7 +158,41 @@ class LiftNetTask:
     # ------------------------------------------------------------------ state
     def flow_prior(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
         """The frozen prior for L_NF, or None when the term is off (module docstring)."""
-        return prior_for(config, key, train["x2d"], "LiftNet", warn=False)
+        return prior_for(
+            config, key, lambda: self.prior_views(config, train), "LiftNet", warn=False
+        )
+
+    @staticmethod
+    def prior_views(config: ml_collections.ConfigDict, train: dict) -> np.ndarray:
+        """(N, J, 2) the 2D poses the quick stand-in prior is fitted on.
+
+        L_NF scores the lifts rotated to every azimuth (`cycle.angle_range_deg`), so the prior
+        must know every view of a body. A fixed rig does not show them when the subjects keep
+        their heading (the CMU dev subjects walk along one line: through the four H36M cameras
+        the side views are rare, a prior fitted on those 2D poses scores the true poses seen
+        from the side as implausible, -log p 2.6x that of the frontal view, and LiftNet learns
+        to flatten the legs' depth to avoid side views; BENCHMARKS.md). So with
+        `flow.quick_rig = "random"` the training split of a rendered dataset (synthetic,
+        mocap) is rendered again through random cameras, `flow.quick_cameras_per_pose` per
+        pose, for the prior; still the training subjects' 2D poses only, and LiftNet still
+        sees only its own 2D. Data already rendered through random cameras, datasets with their
+        own 2D (h36m, 3dhp, 3dpw, RegNet inputs) and `quick_rig = ""` use the training 2D
+        poses as they are.
+        """
+        from epoch_jax.data import pipeline
+
+        quick_rig = config.flow.get("quick_rig", "")
+        if quick_rig not in ("", "random"):
+            raise ValueError(f"config.flow.quick_rig: expected '' or 'random', got {quick_rig!r}")
+        rig = pipeline.rig_of(config.data)
+        # A random rig already shows every view; loaded datasets cannot be re-rendered.
+        if not quick_rig or config.data.get("input", "gt") != "gt" or rig in (None, "random"):
+            return train["x2d"]
+        data = config.data.to_dict()
+        data.update(rig="random", cameras_per_pose=int(config.flow.quick_cameras_per_pose))
+        views = pipeline.make_lifting_data(data, "train")["x2d"]
+        _log.info("LiftNet: quick prior fitted on %d random-camera views", views.shape[0])
+        return views
 
     @staticmethod
     def bone_prior(config: ml_collections.ConfigDict, train: dict) -> jax.Array | None:
