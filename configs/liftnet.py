@@ -15,8 +15,8 @@
   set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the flow prior of a
   flow run (`flow.workdir`, default workdirs/flow: run `python train.py --model=flow` first).
 - "mocap": the mocap npz at `--config.data.path` rendered through the four Human3.6M cameras
-  (the placement protocol of `data/render.py`), its train / val splits; otherwise the
-  default's settings.
+  (the placement protocol of `data/render.py`), its train / val splits; a full-size stand-in
+  prior (below); otherwise the default's settings.
 - "tiny": a seconds-long smoke run (tests).
 
 Ablations are overrides: `--config.camera_model=weak` (the W row), `--config.loss.w_nf=0`
@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import ml_collections
 
-from epoch_jax import losses
+from epoch_jax import flows, losses
 from epoch_jax.models import liftnet
 from epoch_jax.training import sharding
 
@@ -142,6 +142,13 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     elif arg == "mocap":
         config.data.name = "mocap"
         config.model.bone_length_mm = _CMU_BONE_MM
+        # Without a flow run the stand-in is a full-size prior (configs/flow.py's 8 steps of
+        # width 512, 3,000 steps: ~4 minutes on 2 cores) on random-camera views of the training
+        # split: on the CMU dev val split 28.3 mm PA-MPJPE against 39.3 for the small default
+        # stand-in fitted on the rig's 2D (2,000 LiftNet steps, BENCHMARKS.md).
+        config.flow.quick_steps = 3000
+        config.flow.quick_num_steps = flows.DEFAULT_NUM_STEPS
+        config.flow.quick_hidden = flows.DEFAULT_HIDDEN
     elif arg == "pred":
         # The paper's "Pred" setting: LiftNet on RegNet's 2D and cameras (data/regnet_inputs.py)
         # from the RegNet run train.py writes by default; the default's other settings.

@@ -48,7 +48,11 @@ def test_config_fields():
         "w_2d": 10.0, "w_3d": 1.0, "w_nf": 1.0, "w_bone": 10.0, "w_limbs": 0.1, "w_def": 1.0
     }  # fmt: skip
     assert paper.data.name == "h36m" and paper.flow.workdir and paper.loss.bone_prior == "h36m"
-    assert get_config("mocap").data.name == "mocap"
+    mocap = get_config("mocap")
+    assert mocap.data.name == "mocap"
+    # A full-size stand-in prior on random-camera views (the flow config's size).
+    assert mocap.flow.quick_rig == "random" and mocap.flow.quick_steps == 3000
+    assert (mocap.flow.quick_num_steps, mocap.flow.quick_hidden) == (8, 512)
     pred = get_config("pred")
     assert pred.data.input == "regnet" and pred.data.regnet_workdir == "workdirs/regnet"
     assert get_config().data.input == "gt"

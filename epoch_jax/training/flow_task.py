@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -276,7 +277,11 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
     step = jax.jit(task.train_step)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(k_batch)).ravel().tolist())
     batch = min(int(fc.quick_batch_size), x2d.shape[0])
-    for _ in range(steps):
+    from tqdm.auto import tqdm  # on use, as the training loop's bar
+
+    # A bar where the training loop would show one: stderr a terminal, process 0.
+    show = sys.stderr.isatty() and jax.process_index() == 0
+    for _ in tqdm(range(steps), desc="quick flow prior", unit="step", disable=not show):
         state, m = step(state, {"x2d": x2d[rng.integers(0, x2d.shape[0], batch)]}, k_step)
     prior = task.make_prior(state, {"x2d": x2d}, cfg)
     _log.info(

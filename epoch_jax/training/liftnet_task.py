@@ -191,7 +191,7 @@ class LiftNetTask:
         data = config.data.to_dict()
         data.update(rig="random", cameras_per_pose=int(config.flow.quick_cameras_per_pose))
         views = pipeline.make_lifting_data(data, "train")["x2d"]
-        _log.info("LiftNet: quick prior fitted on %d random-camera views", views.shape[0])
+        _log.info("LiftNet: the quick prior's poses: %d random-camera views", views.shape[0])
         return views
 
     @staticmethod
