@@ -74,8 +74,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--split", default="val")
     ap.add_argument("--num-poses", type=int, default=0, help="evenly spaced subset (0: all)")
     ap.add_argument("--angles", default="0:360:10", help="start:stop:step degrees")
+    ap.add_argument("--label", action="append", default=[], help="per --flow, for the plot")
     ap.add_argument("--png", default="", help="plot the curves here")
     args = ap.parse_args(argv)
+    if args.label and len(args.label) != len(args.flow):
+        ap.error(f"--label: expected one per --flow ({len(args.flow)}), got {len(args.label)}")
+    labels = args.label or args.flow
 
     start, stop, step = (float(v) for v in args.angles.split(":"))
     angles = np.arange(start, stop, step)
@@ -96,9 +100,9 @@ def main(argv=None) -> dict:
         "priors": {},
     }
     curves = {}
-    for workdir in args.flow:
+    for workdir, label in zip(args.flow, labels, strict=True):
         curve = view_curve(flows.load_prior_from_workdir(workdir), y3d, cam, angles)
-        curves[workdir] = curve
+        curves[label] = curve
         front = curve[np.argmin(np.abs(angles))]
         side = np.mean([curve[np.argmin(np.abs(angles - a))] for a in (90.0, 270.0)])
         result["priors"][workdir] = {

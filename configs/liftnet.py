@@ -61,6 +61,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.data.num_val = 5_000
     config.data.num_test = 10_000
     config.data.rig = "auto"  # random cameras for synthetic, the H36M rig for mocap
+    config.data.cameras_per_pose = 1  # random rig: cameras drawn per 3D pose
     # "gt": 2D rendered / labelled through the dataset's cameras; "regnet": the estimates of
     # the RegNet run `regnet_workdir` on its own image set (data/regnet_inputs.py, the
     # paper's "Pred" rows; the other data fields are then unused).

@@ -94,3 +94,5 @@ def test_prior_views_json_and_plot(tmp_path):
     assert len(curve) == 4 and all(math.isfinite(v) for v in curve)
     assert len(set(curve)) > 1
     assert png.stat().st_size > 0
+    with pytest.raises(SystemExit):  # one label per prior
+        _load("prior_views").main([f"--flow={workdir}", "--label=a", "--label=b"])
