@@ -28,9 +28,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # mocap data. Rendered data (synthetic, mocap) go through random cameras, four per pose,
     # not a fixed rig: LiftNet scores its lifts rotated to every azimuth, and through the four
     # Human3.6M cameras the CMU dev subjects (who keep their heading) are rarely seen from the
-    # side, so such a prior calls true side views implausible (-log p 2.6x the frontal one)
-    # and LiftNet learns to flatten the legs (PA-MPJPE 34.1 mm against 26.0 with this prior,
-    # BENCHMARKS.md). Datasets with their own 2D (h36m, ...) ignore the rig.
+    # side, so such a prior calls true side views implausible (2.6x the scaled NF loss of the
+    # frontal ones) and LiftNet learns to flatten the legs (PA-MPJPE 34.1 mm against 26.0 with
+    # this prior, BENCHMARKS.md). Datasets with their own 2D (h36m, ...) ignore the rig.
     config.data = pipeline.default_data_config()
     config.data.name = "synthetic"
     config.data.rig = "random"

@@ -329,7 +329,7 @@ def prior_for(
     if int(fc.quick_steps) > 0:
         message = (
             f"{who}: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
-            f"({int(fc.quick_steps)} steps on the training 2D poses, fitted now). For the real "
+            f"({int(fc.quick_steps)} steps on the training poses' 2D, fitted now). For the real "
             "prior, train one (`python train.py --model=flow`) and set --config.flow.workdir."
         )
         if warn:

@@ -15,9 +15,10 @@ Metrics: `loss`, every term, `grad_norm`, and the training batch's `mpjpe_mm` /
 `pa_mpjpe_mm` (monitoring only, no gradient).
 
 The NF prior (`config.flow`): `workdir` names a flow run (`python train.py --model=flow`) whose
-`flow_prior.npz` is loaded. With an empty workdir a small stand-in flow is fitted in memory on
-the training 2D poses first (`flow.quick_steps`, a warning says so; seconds on a CPU), and with
-`quick_steps = 0` (or `loss.w_nf = 0`) the NF term is off.
+`flow_prior.npz` is loaded. With an empty workdir a stand-in flow is fitted in memory first
+(`flow.quick_steps`, a warning says so; seconds on a CPU for the default's small one) on the
+training 2D poses, or on random-camera views of a fixed rig's training split
+(`LiftNetTask.prior_views`), and with `quick_steps = 0` (or `loss.w_nf = 0`) the NF term is off.
 
 The bone-ratio target (`config.loss.bone_prior`): "h36m" (ElePose's Human3.6M prior,
 `skeleton.BONE_RATIO_PRIOR`), "data" (the mean ratios of the training set's 3D poses, computed
@@ -169,15 +170,15 @@ class LiftNetTask:
         L_NF scores the lifts rotated to every azimuth (`cycle.angle_range_deg`), so the prior
         must know every view of a body. A fixed rig does not show them when the subjects keep
         their heading (the CMU dev subjects walk along one line: through the four H36M cameras
-        the side views are rare, a prior fitted on those 2D poses scores the true poses seen
-        from the side as implausible, -log p 2.6x that of the frontal view, and LiftNet learns
-        to flatten the legs' depth to avoid side views; BENCHMARKS.md). So with
+        the side views are rare, a prior fitted on those 2D poses gives the true poses seen
+        from the side 2.6x the scaled NF loss of the frontal view, and LiftNet learns to
+        flatten the legs' depth to avoid side views; BENCHMARKS.md). So with
         `flow.quick_rig = "random"` the training split of a rendered dataset (synthetic,
         mocap) is rendered again through random cameras, `flow.quick_cameras_per_pose` per
-        pose, for the prior; still the training subjects' 2D poses only, and LiftNet still
-        sees only its own 2D. Data already rendered through random cameras, datasets with their
-        own 2D (h36m, 3dhp, 3dpw, RegNet inputs) and `quick_rig = ""` use the training 2D
-        poses as they are.
+        pose, for the prior: the training split's 3D poses, as for LiftNet's own 2D, no val
+        data, and LiftNet's loss still sees only its own 2D. Data already rendered through
+        random cameras, datasets with their own 2D (h36m, 3dhp, 3dpw, RegNet inputs) and
+        `quick_rig = ""` use the training 2D poses as they are.
         """
         from epoch_jax.data import pipeline
 
