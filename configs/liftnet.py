@@ -13,7 +13,9 @@
 - "paper": the paper's training (Sec. 4): dim_l 1024, AdamW lr 2e-4, weight decay 1e-5,
   batch 256, the supplementary's weights (w_nf = 1), 100 epochs of the Human3.6M training
   set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the flow prior of a
-  flow run (`flow.workdir`, default workdirs/flow: run `python train.py --model=flow` first).
+  flow run (`flow.workdir`, default workdirs/flow: first `python train.py --model=flow
+  --workdir=workdirs/flow --config.data.name=h36m --config.data.path=<the same folder>`;
+  the flow config's default data are the synthetic poses).
 - "mocap": the mocap npz at `--config.data.path` rendered through the four Human3.6M cameras
   (the placement protocol of `data/render.py`), its train / val splits; a full-size stand-in
   prior (below); otherwise the default's settings.

@@ -11,7 +11,9 @@
   with a warning), Human3.6M extracted frames at 10 fps (`data.path` = the VideoPose3D npz
   folder, `data.image_root` = the mmpose-layout images), AdamW lr 1e-3, weight decay 1e-4,
   batch 256, 45 epochs, bf16 compute on GPU, and the flow prior of a flow run
-  (`flow.workdir`, default workdirs/flow: run `python train.py --model=flow` first).
+  (`flow.workdir`, default workdirs/flow: first `python train.py --model=flow
+  --workdir=workdirs/flow --config.data.name=h36m --config.data.path=<the same folder>`:
+  the flow config's default data are the synthetic poses).
   `--config.data.name=synthetic_images` runs the same model on the synthetic set.
 - "tiny": a seconds-long smoke run (tests).
 """
