@@ -2,14 +2,15 @@
 
 `get_config(arg)`: `arg` picks a preset.
 - None (default): the fresh-machine run on the embedded synthetic poses (random cameras),
-  unsupervised, with a quick stand-in flow prior fitted first; ~7 minutes on a (busy) 2-core
-  CPU. Three settings differ from the paper's so that 2,000 steps give a useful model:
+  unsupervised, with a stand-in flow prior fitted first; ~3.5 minutes on an idle 2-core CPU.
+  Three settings differ from the paper's so that 2,000 steps give a useful model:
   dim_l = 512 (a 1024-wide step is ~2.5x slower on a CPU), lr = 1e-3, and w_nf = 10.
   Measured on the synthetic val split (PA-MPJPE; the flat lift at the true root depth scores
   111 mm): the paper's w_nf = 1 made the lifts *worse* than flat within 600 steps (147 mm at
   lr 1e-3, 129 mm after 500 steps at lr 2e-4): the cycle terms are then best reduced by
   implausible poses that the weak stand-in prior does not rule out; w_nf = 10 gave 93 mm at
-  600 steps (dim_l 256) and this preset 43.4 mm at 2,000 steps (N-MPJPE 52.4, MPJPE 59.2).
+  600 steps (dim_l 256) and this preset 43.4 mm at 2,000 steps (N-MPJPE 52.4, MPJPE 59.2)
+  with the small 4 x 128 stand-in of earlier sessions, 40.2 mm with today's (below).
 - "paper": the paper's training (Sec. 4): dim_l 1024, AdamW lr 2e-4, weight decay 1e-5,
   batch 256, the supplementary's weights (w_nf = 1), 100 epochs of the Human3.6M training
   set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the flow prior of a
@@ -90,9 +91,13 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # ------------------------------------------------------------------ flow prior
     config.flow = ml_collections.ConfigDict()
     config.flow.workdir = ""  # a `train.py --model=flow` run; '' = the quick stand-in below
-    config.flow.quick_steps = 400  # 0: no stand-in (then L_NF needs a workdir or w_nf = 0)
-    config.flow.quick_num_steps = 4
-    config.flow.quick_hidden = 128
+    # The stand-in has the flow config's size (8 steps of width 512). On the synthetic val
+    # split (2,000 LiftNet steps, one run each) 1,000 steps of it gave 40.2 mm PA-MPJPE for
+    # ~1 minute of fitting, 3,000 steps 39.7 for ~3.5, and the small 4 x 128 stand-in of
+    # 400 steps that it replaces 43.0 (BENCHMARKS.md).
+    config.flow.quick_steps = 1000  # 0: no stand-in (then L_NF needs a workdir or w_nf = 0)
+    config.flow.quick_num_steps = flows.DEFAULT_NUM_STEPS
+    config.flow.quick_hidden = flows.DEFAULT_HIDDEN
     config.flow.quick_batch_size = 256
     config.flow.quick_lr = 1e-3
     config.flow.noise_std = 0.01  # as configs/flow.py
@@ -145,13 +150,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     elif arg == "mocap":
         config.data.name = "mocap"
         config.model.bone_length_mm = _CMU_BONE_MM
-        # Without a flow run the stand-in is a full-size prior (configs/flow.py's 8 steps of
-        # width 512, 3,000 steps: ~4 minutes on 2 cores) on random-camera views of the training
-        # split: on the CMU dev val split 28.3 mm PA-MPJPE against 39.3 for the small default
-        # stand-in fitted on the rig's 2D (2,000 LiftNet steps, BENCHMARKS.md).
+        # Without a flow run the stand-in trains as long as a flow run (3,000 steps, ~4 minutes
+        # on 2 cores) on random-camera views of the training split: on the CMU dev val split
+        # 28.3 mm PA-MPJPE against 39.3 for a small 4 x 128, 400-step stand-in fitted on the
+        # rig's 2D (2,000 LiftNet steps, BENCHMARKS.md).
         config.flow.quick_steps = 3000
-        config.flow.quick_num_steps = flows.DEFAULT_NUM_STEPS
-        config.flow.quick_hidden = flows.DEFAULT_HIDDEN
     elif arg == "pred":
         # The paper's "Pred" setting: LiftNet on RegNet's 2D and cameras (data/regnet_inputs.py)
         # from the RegNet run train.py writes by default; the default's other settings.
