@@ -16,7 +16,7 @@ Metrics: `loss`, every term, `grad_norm`, and the training batch's `mpjpe_mm` /
 
 The NF prior (`config.flow`): `workdir` names a flow run (`python train.py --model=flow`) whose
 `flow_prior.npz` is loaded. With an empty workdir a stand-in flow is fitted in memory first
-(`flow.quick_steps`, a warning says so; seconds on a CPU for the default's small one) on the
+(`flow.quick_steps`, a warning says so; about a minute on a 2-core CPU for the default's) on the
 training 2D poses, or on random-camera views of a fixed rig's training split
 (`LiftNetTask.prior_views`), and with `quick_steps = 0` (or `loss.w_nf = 0`) the NF term is off.
 
