@@ -141,8 +141,14 @@ def test_quick_prior_views_cover_every_azimuth(tmp_path):
     from epoch_jax import skeleton
     from epoch_jax.data import mocap, pipeline, synthetic
 
-    poses = synthetic.sample_poses(0, 50)
-    poses = poses + np.array([0.0, 0.0, 1000.0 - poses[:, :, 2].min()], np.float32)
+    # Every pose faces world +x, as a subject who keeps its heading: the four H36M cameras
+    # then never see it from the side.
+    poses = jnp.asarray(synthetic.sample_poses(0, 50))
+    normal = losses.body_normal(poses)
+    poses = np.asarray(
+        camera.rotate_about_vertical(poses, -jnp.arctan2(normal[:, 1], normal[:, 0]))
+    )
+    poses = (poses + np.array([0.0, 0.0, 1000.0 - poses[:, :, 2].min()])).astype(np.float32)
     path = tmp_path / "m.npz"
     mocap.save_npz(
         path, [poses[:40], poses[40:]], seq_name=["a", "b"], subject=["s", "t"],
@@ -153,14 +159,15 @@ def test_quick_prior_views_cover_every_azimuth(tmp_path):
     train = pipeline.make_lifting_data(config.data, "train")
     views = liftnet_task.LiftNetTask.prior_views(config, train)
     assert views.shape[1:] == (skeleton.NUM_JOINTS, 2)
-    # Four random cameras per pose (a few may leave the image), not the four H36M ones.
-    assert 0.9 * 4 * 40 <= views.shape[0] <= 4 * 40 and views.shape != train["x2d"].shape
+    # Four random cameras per pose (a few may leave the image).
+    assert 0.9 * 4 * 40 <= views.shape[0] <= 4 * 40
 
     def facing(x2d):  # the 2D hip vector's x extent over its length: 0 in a side view
         hips = x2d[:, skeleton.HIPS[1]] - x2d[:, skeleton.HIPS[0]]
         return np.abs(hips[:, 0]) / np.linalg.norm(hips, axis=-1)
 
-    assert np.min(facing(views)) < 0.2 < 0.8 < np.max(facing(views))
+    assert np.min(facing(train["x2d"])) > 0.7  # the rig: no side view
+    assert np.min(facing(views)) < 0.2 and np.max(facing(views)) > 0.9
     config.flow.quick_rig = ""
     assert liftnet_task.LiftNetTask.prior_views(config, train) is train["x2d"]
     synthetic_config = get_config("tiny")
