@@ -41,7 +41,6 @@ from epoch_jax.data import cameras, mocap, render, synthetic
 log = logging.getLogger(__name__)
 
 DATASETS: tuple[str, ...] = ("synthetic", "mocap", "h36m", "mpi_inf_3dhp", "3dpw")
-_RENDERED = ("synthetic", "mocap")  # 2D rendered here from 3D poses (the rest: loaders)
 # Modules of the real-dataset loaders, imported lazily by name.
 _LOADER_MODULES = {
     "h36m": "epoch_jax.data.h36m",
@@ -146,7 +145,7 @@ def rig_of(config_data) -> str | None:
     rendered datasets (synthetic, mocap; `rig = "auto"` resolved), None for the datasets that
     come with their own cameras and 2D (h36m, mpi_inf_3dhp, 3dpw)."""
     cfg = resolve_config(config_data)
-    if cfg["name"] not in _RENDERED:
+    if cfg["name"] in _LOADER_MODULES:
         return None
     if cfg["rig"] == "auto":
         return "random" if cfg["name"] == "synthetic" else "h36m"
