@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import ml_collections
 
-from epoch_jax import flows, losses
+from epoch_jax import cycle, flows, losses
 from epoch_jax.models import liftnet
 from epoch_jax.training import sharding
 
@@ -94,15 +94,24 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # world frame); "paper": the raw [R|t], f, c, s of the paper (models/liftnet.py).
     config.model.camera_input = "invariant"
     config.model.max_depth_offset = liftnet.DEFAULT_MAX_DEPTH_OFFSET  # 0: unbounded offsets
+    # "bone": a first lift's size from the population bone length; "free": the paper's root
+    # depth from the network (models/liftnet.py, "Scale").
+    config.model.scale = "bone"
+    # "first": the cycle's second lift is given the first lift's root depth; "estimate": it
+    # re-estimates it, as the paper's Algorithm 1 (cycle.py).
+    config.model.second_lift_root = "first"
 
     config.cycle = ml_collections.ConfigDict()
-    config.cycle.angle_range_deg = (10.0, 350.0)  # rotation about the vertical (paper)
+    # Rotation about the vertical: the paper's range for RegNet's rotated view (cycle.py).
+    config.cycle.angle_range_deg = cycle.ANGLE_RANGE_DEG
 
     # ------------------------------------------------------------------ losses
     # Weights of the supplementary: lambda = 10 on L2D and L_bone, 0.1 on L_limbs.
     config.loss = ml_collections.ConfigDict(dict(losses.DEFAULT_WEIGHTS))
     config.loss.w_nf = 10.0  # paper: 1 (the "paper" preset); see the docstring
     config.loss.bone_prior = "data"  # "h36m", "data" or "batch" (training/liftnet_task.py)
+    config.loss.l2d_unit = "pose"  # "pose": in units of the 2D pose's size; "px": the paper's
+    config.loss.limbs = "unit"  # "unit": cosines, per-limb fold sign; "paper": eq. 3 as written
 
     # ------------------------------------------------------------------ flow prior
     config.flow = ml_collections.ConfigDict()

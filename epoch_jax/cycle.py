@@ -6,12 +6,14 @@
 All poses are in the canonical world frame (mm, z up); the rotation is about the world vertical
 axis through the pelvis (`camera.rotate_about_vertical`), by one angle per pose.
 
-The lift is a callable `lift_fn(x2d, cam, root_depth) -> depth (..., J)` (e.g.
+The lift is a callable `lift_fn(x2d, cam, root_depth, seen_x2d) -> depth (..., J)` (e.g.
 `models.liftnet.depth_fn(model, params)`); the cycle back-projects its depths through the
-camera, so both lifts reproduce their input 2D exactly. The second lift is told the root depth:
-the rotation keeps the pelvis fixed, so the root of y_hat_r is the root of y_hat, at the depth
-the first lift chose (see `models/liftnet.py`, "Scale", for why the lifter must not re-estimate
-it). With true depths the cycle is the identity: x_tilde == x_hat and y_tilde == y_hat.
+camera, so both lifts reproduce their input 2D exactly. By default (`second_lift_root =
+"first"`) the second lift is told the root depth: the rotation keeps the pelvis fixed, so the
+root of y_hat_r is the root of y_hat, at the depth the first lift chose (`models/liftnet.py`,
+"Scale"). `"estimate"` is the paper's Algorithm 1 as written: step 4 lifts x_hat_r like any
+input, root depth included. With true depths the cycle is the identity: x_tilde == x_hat and
+y_tilde == y_hat.
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ import numpy as np
 from epoch_jax import camera, skeleton
 from epoch_jax.camera import Camera
 
-# The paper's rotation range about the vertical axis: U[10 deg, 350 deg] per sample, which
-# excludes near-identity rotations (they would make the cycle trivially consistent).
+# Rotation range about the vertical axis: U[10 deg, 350 deg] per sample, which excludes
+# near-identity rotations (they would make the cycle trivially consistent). The paper states
+# this range for RegNet's rotated projection (Sec. 3.3); for LiftNet's cycle it gives none, and
+# we use the same.
 ANGLE_RANGE_DEG = (10.0, 350.0)
 
 # A rotated view is usable when every joint stays in front of the camera by at least this
@@ -39,7 +43,9 @@ ANGLE_RANGE_DEG = (10.0, 350.0)
 # cycle terms and pushes its depths back with a barrier (`losses.liftnet_loss`).
 MIN_REL_DEPTH = 0.2
 
-LiftFn = Callable[[jax.Array, Camera, "jax.Array | None"], jax.Array]
+SECOND_LIFT_ROOTS = ("first", "estimate")
+
+LiftFn = Callable[[jax.Array, Camera, "jax.Array | None", "jax.Array | None"], jax.Array]
 
 
 class CycleOutputs(NamedTuple):
@@ -74,19 +80,32 @@ def run_cycle(
     cam: Camera,
     angle: jax.Array,
     camera_model: str = "full",
+    *,
+    seen_x2d: jax.Array | None = None,
+    second_lift_root: str = "first",
 ) -> CycleOutputs:
     """Algorithm 1 of the paper as one pure function.
 
     Args:
-      lift_fn: `(x2d (..., J, 2), cam, root_depth (...) | None) -> depth (..., J)` in mm.
+      lift_fn: `(x2d (..., J, 2), cam, root_depth (...) | None, seen_x2d | None) -> depth
+        (..., J)` in mm.
       x_hat: (..., J, 2) pixels.
       cam: `Camera` broadcastable against the pose's leading dimensions.
       angle: (...) radians, one rotation per pose (`sample_angles`).
       camera_model: 'full' (perspective) or 'weak' (the ablation's W row): the projection and
         back-projection used for both lifts and both projections.
+      seen_x2d: (..., J, 2) what the first lift's network sees instead of x_hat (a noisy copy,
+        `training.liftnet_task.augment_2d`), or None; the geometry keeps x_hat, and the second
+        lift sees its input as is.
+      second_lift_root: "first" (the second lift is given the first lift's root depth) or
+        "estimate" (the lifter re-estimates it; module docstring).
     Returns:
       `CycleOutputs`.
     """
+    if second_lift_root not in SECOND_LIFT_ROOTS:
+        raise ValueError(
+            f"second_lift_root: expected one of {SECOND_LIFT_ROOTS}, got {second_lift_root!r}"
+        )
     project, back_project = camera.projection_fns(camera_model)
     x_hat = jnp.asarray(x_hat, jnp.float32)
     if x_hat.ndim < 2 or x_hat.shape[-1] != 2:
@@ -95,12 +114,13 @@ def run_cycle(
     if angle.shape != x_hat.shape[:-2]:
         raise ValueError(f"angle: expected shape {tuple(x_hat.shape[:-2])}, got {angle.shape}")
 
-    w_hat = lift_fn(x_hat, cam, None)
+    w_hat = lift_fn(x_hat, cam, None, seen_x2d)
     y_hat = back_project(x_hat, w_hat, cam)
     y_hat_r = camera.rotate_about_vertical(y_hat, angle)
     x_hat_r = project(y_hat_r, cam)
     # The pelvis is the rotation's fixed point: its depth in the rotated pose is w_hat's.
-    w_tilde_r = lift_fn(x_hat_r, cam, w_hat[..., skeleton.ROOT])
+    known_root = w_hat[..., skeleton.ROOT] if second_lift_root == "first" else None
+    w_tilde_r = lift_fn(x_hat_r, cam, known_root, None)
     y_tilde_r = back_project(x_hat_r, w_tilde_r, cam)
     y_tilde = camera.inverse_rotate_about_vertical(y_tilde_r, angle)
     x_tilde = project(y_tilde, cam)

@@ -34,10 +34,12 @@ MODEL_FIELDS = (
     "scale_correction",
     "camera_input",
     "max_depth_offset",
+    "scale",
 )
 # Fields that runs written before they existed lack, with the value those runs used (runs
-# before the invariant camera input fed the raw [R|t], with unbounded depth offsets).
-_LEGACY_MODEL_FIELDS = {"camera_input": "paper", "max_depth_offset": 0.0}
+# before the invariant camera input fed the raw [R|t], with unbounded depth offsets, and all
+# scaled their first lift by the bone length).
+_LEGACY_MODEL_FIELDS = {"camera_input": "paper", "max_depth_offset": 0.0, "scale": "bone"}
 
 
 @jax.tree_util.register_pytree_node_class
@@ -131,7 +133,7 @@ def model_config_from_run(config: dict) -> dict:
         kwargs["camera_model"] = config["camera_model"]
     except (KeyError, TypeError) as err:
         raise ValueError(f"run config: not a LiftNet config (missing {err})") from None
-    kwargs["camera_input"] = str(kwargs["camera_input"])
+    kwargs["camera_input"], kwargs["scale"] = str(kwargs["camera_input"]), str(kwargs["scale"])
     kwargs["dim_l"], kwargs["num_blocks"] = int(kwargs["dim_l"]), int(kwargs["num_blocks"])
     for k in ("negative_slope", "bone_length_mm", "scale_correction", "max_depth_offset"):
         kwargs[k] = float(kwargs[k])

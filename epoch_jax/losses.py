@@ -6,14 +6,16 @@ every leading (batch) dimension:
 - `l2d(x_hat, x_tilde)`: L1 between the input 2D pose and its version after the cycle, per
   coordinate, in units of the pose's 2D size (`normalization.pose_scale` of x_hat): a pixel
   error means nothing without the pose's size in pixels, and this keeps the term independent of
-  the image resolution and of the subject's distance.
+  the image resolution and of the subject's distance. `unit="px"` is the paper's ||x - x~||_1
+  on pixels (Sec. 3.2), as a mean per coordinate.
 - `l3d(y_a, y_b)`: mean per-joint L2 distance in metres (ElePose and the PyTorch reference).
 - `nf_loss(x2d, flow_prior)`: -log p of the normalised 2D pose under the frozen flow, scaled
   to ~[0, 1] by the flow's (low, span) (`flows.nf_loss`).
 - `bone_ratio_loss(y)`: ElePose's prior on the ratios of the 16 bone lengths to their mean,
   sum over bones of the squared difference, scale-free.
-- `limbs_loss(y)`: the paper's fold constraint on knees and elbows, with the fold direction per
-  limb from `skeleton.LIMB_FOLD_SIGN`.
+- `limbs_loss(y)`: the paper's fold constraint on knees and elbows (eq. 3), on the cosines of
+  the limb segments with the body normal and with the fold direction per limb from
+  `skeleton.LIMB_FOLD_SIGN`; `form="paper"` is eq. 3 as written (`limb_fold_paper`).
 - `deformation_loss(y_hat, y_tilde)`: pairs of poses of the batch (each with its neighbour,
   `jnp.roll` by one) must have been deformed alike by the cycle, in metres.
 
@@ -47,6 +49,8 @@ DEFAULT_WEIGHTS: Mapping[str, float] = {
     "w_def": 1.0,
 }
 TERMS = ("l2d", "l3d", "nf", "bone", "limbs", "def")  # metric names, in `DEFAULT_WEIGHTS` order
+L2D_UNITS = ("pose", "px")  # `l2d`'s unit: the pose's 2D size (default) or pixels (the paper)
+LIMBS_FORMS = ("unit", "paper")  # `limbs_loss`: cosines + fold signs (default) or eq. 3 as written
 
 # Joint indices as int32: jax caches the device constant of a numpy index array, and an int64
 # one cached under `jax.enable_x64` (the float64 gradient checks) breaks later float32 gathers.
@@ -91,6 +95,7 @@ def l2d(
     x_tilde: jax.Array,
     scale: jax.Array | None = None,
     weights: jax.Array | None = None,
+    unit: str = "pose",
 ) -> jax.Array:
     """L1 2D cycle loss: mean over poses, joints and (u, v) of |x_hat - x_tilde| / scale.
 
@@ -98,9 +103,16 @@ def l2d(
       x_hat, x_tilde: (..., J, 2) in the same unit (pixels).
       scale: (...) per-pose unit; default the 2D size of x_hat (`pose_scale`, no gradient).
       weights: (...) per-pose weights of the mean (e.g. 0 for poses left out), or None.
+      unit: "pose" (divide by `scale`) or "px" (the paper's pixels; `scale` must be None).
     """
     x_hat, x_tilde = _check("x_hat", x_hat, 2), _check("x_tilde", x_tilde, 2)
     _check_same("x_hat", x_hat, "x_tilde", x_tilde)
+    if unit not in L2D_UNITS:
+        raise ValueError(f"unit: expected one of {L2D_UNITS}, got {unit!r}")
+    if unit == "px":
+        if scale is not None:
+            raise ValueError("scale: must be None with unit='px'")
+        scale = jnp.ones(x_hat.shape[:-2], x_hat.dtype)
     if scale is None:
         scale = jax.lax.stop_gradient(normalization.pose_scale(x_hat))
     err = jnp.abs(x_hat - x_tilde) / (jnp.asarray(scale)[..., None, None] + _EPS)
@@ -243,9 +255,28 @@ def limb_fold(y: jax.Array) -> jax.Array:
     return jnp.asarray(skeleton.LIMB_FOLD_SIGN, y.dtype) * (proximal - distal)
 
 
-def limbs_loss(y: jax.Array) -> jax.Array:
-    """L_limbs (paper eq. 3): mean over poses and limbs of max(0, fold violation)."""
-    return jnp.mean(jax.nn.relu(limb_fold(y)))
+def limb_fold_paper(y: jax.Array, unit_mm: float = MM_PER_M) -> jax.Array:
+    """(..., J, 3) mm -> (..., L) eq. 3's `P_l - D_l` as the paper writes it, in metres.
+
+    `P_l = N . p_l`, `D_l = N . d_l` with p_l, d_l the proximal and distal segment vectors
+    themselves (not unit vectors) and N the unit normal along the walking direction
+    (`body_normal`), one inequality for every limb. Applied to knees and elbows alike it
+    penalises one of the two when bent the natural way (`skeleton.LIMB_FOLD_SIGN`); this is
+    the paper's form for the ablation, not the default.
+    """
+    n = body_normal(y)[..., None, :]
+    a, b, c = (y[..., _LIMBS[:, k], :] for k in range(3))
+    return jnp.sum(n * ((b - a) - (c - b)), axis=-1) / unit_mm
+
+
+def limbs_loss(y: jax.Array, form: str = "unit") -> jax.Array:
+    """L_limbs (paper eq. 3): mean over poses and limbs of max(0, fold violation).
+
+    `form`: "unit" (`limb_fold`, the default) or "paper" (`limb_fold_paper`)."""
+    if form not in LIMBS_FORMS:
+        raise ValueError(f"form: expected one of {LIMBS_FORMS}, got {form!r}")
+    fold = limb_fold(y) if form == "unit" else limb_fold_paper(y)
+    return jnp.mean(jax.nn.relu(fold))
 
 
 # ----------------------------------------------------------------------------- total
@@ -272,6 +303,8 @@ def liftnet_loss(
     y_gt: jax.Array | None = None,
     cam: Any = None,
     prior_frame: str = "image",
+    l2d_unit: str = "pose",
+    limbs: str = "unit",
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """L_lift = w_2d L2D + w_3d L3D + w_nf L_NF + w_bone L_bone + w_limbs L_limbs + w_def L_def.
 
@@ -285,6 +318,7 @@ def liftnet_loss(
         and returned as metrics (without gradient).
       cam, prior_frame: the cycle's camera and the coordinates the flow prior scores
         (`prior_points`; the camera is needed for a "viewing" prior).
+      l2d_unit: `l2d`'s unit (`L2D_UNITS`); limbs: `limbs_loss`'s form (`LIMBS_FORMS`).
     Returns:
       (total, terms): terms holds every term unweighted ("l2d", "l3d", "nf", "bone", "limbs",
       "def", and "sup" when supervised).
@@ -298,7 +332,7 @@ def liftnet_loss(
     # the barrier `out.behind`, added to L2D, so that leaving the view never pays.
     barrier = jnp.mean(out.behind) if out.behind is not None else jnp.zeros(())
     terms = {
-        "l2d": l2d(out.x_hat, out.x_tilde, weights=vis) + barrier,
+        "l2d": l2d(out.x_hat, out.x_tilde, weights=vis, unit=l2d_unit) + barrier,
         "l3d": l3d(out.y_hat_r, out.y_tilde_r, weights=vis),
         "nf": (
             nf_loss(prior_points(out.x_hat_r, cam, prior_frame), flow_prior, weights=vis)
@@ -306,7 +340,7 @@ def liftnet_loss(
             else jnp.zeros(())
         ),
         "bone": bone_ratio_loss(out.y_hat, bone_prior),
-        "limbs": limbs_loss(out.y_hat),
+        "limbs": limbs_loss(out.y_hat, limbs),
         "def": deformation_loss(out.y_hat, out.y_tilde, weights=vis),
     }
     if y_gt is not None:

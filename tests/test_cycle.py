@@ -54,7 +54,7 @@ def _oracle(y_true, angle, cam):
     the second, the true depths of the rotated pose *relative to its root*, times the root depth
     it is told (so a wrong root depth from the cycle shows in the result)."""
 
-    def lift_fn(x2d, cam_, root_depth):
+    def lift_fn(x2d, cam_, root_depth, seen_x2d=None):
         if root_depth is None:
             return camera.depth(y_true, cam)
         w = camera.depth(camera.rotate_about_vertical(y_true, angle), cam)
@@ -93,7 +93,7 @@ def test_cycle_flags_rotated_views_behind_the_camera():
     np.testing.assert_array_equal(out.visible, 1.0)
     np.testing.assert_allclose(out.behind, 0.0, atol=1e-6)
 
-    def deep(x2d, cam_, root_depth):  # joint 13 five root depths behind the pelvis
+    def deep(x2d, cam_, root_depth, seen_x2d=None):  # joint 13 five root depths behind
         w = camera.depth(y, cam) if root_depth is None else jnp.broadcast_to(
             root_depth[..., None], x2d.shape[:-1])  # fmt: skip
         return w.at[:, 13].multiply(6.0) if root_depth is None else w
@@ -156,3 +156,31 @@ def test_cycle_shape_errors():
         cycle.run_cycle(lift_fn, y, cam, jnp.zeros(B))
     with pytest.raises(ValueError, match="camera_model"):
         cycle.run_cycle(lift_fn, x_hat, cam, jnp.zeros(B), "orthographic")
+
+
+@pytest.mark.parametrize("second_lift_root", ["first", "estimate"])
+def test_cycle_hands_each_lift_its_root_depth_and_seen_2d(second_lift_root):
+    """The first lift sees `seen_x2d` and no root depth; the second sees its own input, with
+    the first lift's root depth ("first") or none ("estimate", the paper's Algorithm 1)."""
+    y, cam = _poses(), _cameras()
+    x_hat = camera.project(y, cam)
+    seen = x_hat + 3.0
+    calls = []
+
+    def lift_fn(x2d, cam_, root_depth, seen_x2d):
+        calls.append((x2d, root_depth, seen_x2d))
+        return camera.depth(y, cam)
+
+    angle = jnp.full((B,), 1.0)
+    cycle.run_cycle(lift_fn, x_hat, cam, angle, seen_x2d=seen, second_lift_root=second_lift_root)
+    (x1, root1, seen1), (x2, root2, seen2) = calls
+    np.testing.assert_array_equal(x1, x_hat)
+    np.testing.assert_array_equal(seen1, seen)
+    assert root1 is None and seen2 is None
+    assert float(jnp.max(jnp.abs(x2 - x_hat))) > 1.0  # the rotated view
+    if second_lift_root == "first":
+        np.testing.assert_allclose(root2, camera.depth(y, cam)[:, 0], rtol=1e-6)
+    else:
+        assert root2 is None
+    with pytest.raises(ValueError, match="second_lift_root"):
+        cycle.run_cycle(lift_fn, x_hat, cam, angle, second_lift_root="guess")

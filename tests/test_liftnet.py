@@ -348,3 +348,27 @@ def test_viewing_frame_is_upright_and_looks_at_the_root():
                   np.zeros((1, 3), np.float32))  # fmt: skip
     v = np.asarray(camera.viewing_frame(jnp.zeros((1, 2)), camera.up_in_camera(down)))
     np.testing.assert_allclose(v[0] @ v[0].T, np.eye(3), atol=1e-5)
+
+
+def test_free_scale_takes_the_root_depth_from_the_head(small):
+    """`scale="free"` (the paper's w from the network): the same shape as the bone-length
+    size, the root at 1 m x exp(6 tanh(a_0 / 6)) from slot 0 of the head, and a size that
+    the head, not the bone length, decides."""
+    _, params = small
+    free = liftnet.LiftNet(dim_l=32, camera_input="paper", scale="free")
+    bone = liftnet.LiftNet(dim_l=32, camera_input="paper")
+    y, cam = _poses(), _camera()
+    x2d = camera.project(y, cam)
+    w_free, w_bone = free.apply(params, x2d, cam), bone.apply(params, x2d, cam)
+    feats, _ = liftnet.input_features(x2d, cam)
+    a0 = bone.apply(params, feats, method=liftnet.LiftNet.outputs)[:, skeleton.ROOT]
+    np.testing.assert_allclose(w_free[:, 0], 1000.0 * np.exp(6.0 * np.tanh(a0 / 6.0)), rtol=1e-5)
+    np.testing.assert_allclose(w_free / w_free[:, :1], w_bone / w_bone[:, :1], rtol=1e-5)
+    assert not np.allclose(liftnet.mean_bone_length(liftnet.lift(free, params, x2d, cam)),
+                           STANDARD_BONE_MM, rtol=0.05)  # fmt: skip
+    with pytest.raises(ValueError, match="scale"):
+        liftnet.LiftNet(dim_l=32, scale="metric").init(jax.random.key(0), x2d, cam)
+    with pytest.raises(ValueError, match="scale_correction"):
+        liftnet.LiftNet(dim_l=32, scale="free", scale_correction=0.5).init(
+            jax.random.key(0), x2d, cam
+        )

@@ -191,6 +191,43 @@ def test_settings_errors():
     config.loss.bone_prior = "cmu"
     with pytest.raises(ValueError, match="bone_prior"):
         liftnet_task.settings_from_config(config)
+    for field, bad in (("model.second_lift_root", "guess"), ("loss.l2d_unit", "mm"),
+                       ("loss.limbs", "cosine")):  # fmt: skip
+        config = get_config("tiny")
+        block, name = field.split(".")
+        config[block][name] = bad
+        with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+            liftnet_task.settings_from_config(config)
+
+
+def test_paper_formulations_train(run):
+    """Every paper formulation at once (free root depth, re-estimated second root, L2D in
+    pixels, eq. 3's limbs, the raw [R|t]): a finite step, and a first lift whose size follows
+    the network, not the bone length."""
+    _, _, _, _, data = run
+    config = get_config("tiny")
+    config.model.scale = "free"
+    config.model.second_lift_root = "estimate"
+    config.model.camera_input = "paper"
+    config.loss.l2d_unit = "px"
+    config.loss.limbs = "paper"
+    config.flow.quick_steps = 0
+    config.loss.w_nf = 0.0
+    task = liftnet_task.LiftNetTask()
+    state = task.init_state(config, jax.random.key(0), data)
+    assert task.settings.second_lift_root == "estimate" and task.settings.limbs == "paper"
+    batch = jax.tree.map(lambda a: a[:16], data)
+    state, metrics = jax.jit(task.train_step)(state, batch, jax.random.key(0))
+    chex.assert_tree_all_finite(metrics)
+    # A free first lift starts about a metre from the camera (a near-zero head output), far
+    # from the bone-length size of the synthetic people, several metres away.
+    depth = task.model.apply({"params": state.params}, batch["x2d"], batch["cam"])
+    config.model.scale = "bone"
+    bone = liftnet_task.make_model(config).apply(
+        {"params": state.params}, batch["x2d"], batch["cam"]
+    )
+    np.testing.assert_allclose(depth[:, 0], 1000.0, rtol=0.2)
+    assert float(jnp.min(bone[:, 0])) > 2000.0
 
 
 def test_augment_2d_is_detector_like_noise_in_units_of_the_pose_size():

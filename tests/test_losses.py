@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from epoch_jax import camera, cycle, flows, losses, skeleton
+from epoch_jax import camera, cycle, flows, losses, normalization, skeleton
 
 # A person standing upright, facing +y in the z-up world (their right is +x), mm; the limbs
 # hang straight down.
@@ -293,3 +293,32 @@ def test_liftnet_loss_supervised(flow_prior):
     )
     np.testing.assert_allclose(total, 2.0 * L.supervised_loss(out.y_hat, y_gt), rtol=1e-6)
     assert "sup" in terms and "l2d" in terms
+
+
+def test_l2d_in_pixels_is_the_papers_mean_absolute_error():
+    """`unit="px"`: the mean over joints and (u, v) of |x_hat - x_tilde| in pixels, whatever
+    the pose's size; the default divides by the pose's 2D size."""
+    x_hat = jnp.asarray(STANDING[None, :, :2] * 0.3 + 500.0)
+    x_tilde = x_hat.at[0, 5, 1].add(3.0)
+    np.testing.assert_allclose(losses.l2d(x_hat, x_tilde, unit="px"), 3.0 / 34, rtol=1e-6)
+    size = float(normalization.pose_scale(x_hat)[0])
+    np.testing.assert_allclose(losses.l2d(x_hat, x_tilde), 3.0 / 34 / size, rtol=1e-4)
+    with pytest.raises(ValueError, match="unit"):
+        losses.l2d(x_hat, x_tilde, unit="mm")
+
+
+def test_limbs_paper_form_penalises_a_naturally_bent_knee():
+    """Eq. 3 as written (one inequality for every limb, segment vectors in metres) penalises a
+    knee bent the natural way (shin pointing back) by the shin's backward offset; the default
+    form, with the knees' mirrored inequality, does not. A naturally bent elbow (forearm
+    forward) costs nothing in either."""
+    y = np.array(STANDING, np.float32)
+    y[3, 1] -= 100.0  # right ankle 10 cm behind the knee: a natural bend
+    y[13, 1] += 100.0  # left wrist 10 cm in front of the elbow: a natural bend
+    y = jnp.asarray(y[None])
+    # Right knee: P = N . (knee - hip) = 0, D = N . (ankle - knee) = -0.1 m, P - D = 0.1.
+    np.testing.assert_allclose(losses.limb_fold_paper(y)[0, 0], 0.1, atol=1e-6)
+    np.testing.assert_allclose(losses.limbs_loss(y, "paper"), 0.1 / 4, atol=1e-6)
+    np.testing.assert_allclose(losses.limbs_loss(y), 0.0, atol=1e-7)
+    with pytest.raises(ValueError, match="form"):
+        losses.limbs_loss(y, "cosine")

@@ -428,6 +428,24 @@ def default_camera_noise_config() -> ml_collections.ConfigDict:
     return cfg
 
 
+def estimated_camera_noise_config() -> ml_collections.ConfigDict:
+    """A camera as a model would estimate it from the image: the noise of the honest
+    unsupervised rows (BENCHMARKS.md, "Which departures from the paper matter").
+
+    Assumed magnitudes, not measured here: a focal length from the image size alone (CLIFF's
+    f = image diagonal) is off by ~10-25% on common cameras (Human3.6M's 1,145 px against a
+    1,416 px diagonal); the principal point is taken as the image centre (Human3.6M's lie
+    within ~10 px of it); an estimated camera rotation and position are off by a few degrees
+    and a few decimetres.
+    """
+    cfg = default_camera_noise_config()
+    cfg.focal_rel_std = 0.1
+    cfg.principal_px_std = 10.0
+    cfg.rotation_deg_std = 5.0
+    cfg.translation_mm_std = 200.0
+    return cfg
+
+
 def _axis_angle_to_matrix(v: np.ndarray) -> np.ndarray:
     """(n, 3) axis * angle (radians) -> (n, 3, 3) by Rodrigues' formula."""
     angle = np.linalg.norm(v, axis=-1, keepdims=True)

@@ -68,6 +68,16 @@ size estimate from the rotated 2D (a side view of a T-pose is narrower) would ma
 penalise a scale mismatch that a perfect lifter cannot avoid.
 `scale_correction > 0` lets slot 0 of the head multiply the first-lift size by
 exp(scale_correction tanh(a_0)) (for supervised training, where the size is observed).
+
+`scale = "free"` is the paper's formulation instead (Sec. 3.2: the MLP's output "of size J
+representing the depth parameter w for each joint", the root's included): slot 0 of the head
+gives the root depth, `d_root = FREE_DEPTH_UNIT_MM exp(FREE_LOG_DEPTH_BOUND tanh(a_0 / bound))`
+(one metre at a zero output, the unit of the 3D losses; the smooth bound only keeps the depth
+finite and positive, 2.5 mm to 400 m). Nothing observes the size then (above), so training is
+free to shrink it, which scales L3D and L_def down with it. The second lift's root depth is
+a choice of the cycle (`cycle.run_cycle`'s `second_lift_root`): "first" hands it the first
+lift's (the default, above), "estimate" lets the lifter re-estimate it as the paper's
+Algorithm 1 does (step 4 lifts x_hat_r like any input).
 """
 
 from __future__ import annotations
@@ -97,6 +107,12 @@ _MIN_REL_DEPTH = 0.1
 # Bound of the depth offsets o_j (module docstring, "Depth parametrisation").
 DEFAULT_MAX_DEPTH_OFFSET = 8.0
 _EPS = 1e-6
+
+# `scale = "free"` (module docstring, "Scale"): the root depth at a zero head output, and the
+# bound of its log (e^6 ~ 400: 2.5 mm to 400 m).
+FREE_DEPTH_UNIT_MM = 1000.0
+FREE_LOG_DEPTH_BOUND = 6.0
+SCALES = ("bone", "free")
 
 NUM_CAMERA_FEATURES = 18  # "paper" input: R (9) + t (3) + f (2) + c (2) + s (2)
 NUM_INVARIANT_EXTRA = 1  # "invariant" input: log(sigma) beside the 2J shape (+ up in slot 0)
@@ -226,6 +242,7 @@ def depths_from_outputs(
     scale_correction: float = 0.0,
     depth_factor: jax.Array | None = None,
     max_depth_offset: float = 0.0,
+    scale: str = "bone",
 ) -> jax.Array:
     """Head outputs -> per-joint depths in mm (the parametrisation of the module docstring).
 
@@ -238,6 +255,8 @@ def depths_from_outputs(
         viewing frame's axis), None for the paper input (offsets along the camera's z).
       max_depth_offset: > 0 bounds the offsets smoothly, `o = B tanh(a / B)` (module
         docstring); 0 leaves them free.
+      scale: how a first lift gets its size (`SCALES`, module docstring "Scale"): "bone" fixes
+        its mean bone length, "free" takes the root depth from slot 0 of the head.
     Returns:
       (..., J) float32 depths, with `depth[..., ROOT] == root_depth` when it is given.
     """
@@ -253,6 +272,10 @@ def depths_from_outputs(
         rel = rel * depth_factor
     if root_depth is not None:
         return jnp.asarray(root_depth, jnp.float32)[..., None] * rel
+    if scale == "free":
+        bound = FREE_LOG_DEPTH_BOUND
+        log_depth = bound * jnp.tanh(outputs[..., skeleton.ROOT] / bound)
+        return (FREE_DEPTH_UNIT_MM * jnp.exp(log_depth))[..., None] * rel
     # At root depth 1 / sigma the pose's 2D size is 1 (well scaled for the bone lengths); its
     # mean bone length b then gives the root depth that makes it `bone_length_mm`.
     inv_sigma = 1.0 / (sigma + _EPS)
@@ -267,7 +290,8 @@ class LiftNet(nn.Module):
     """2D pose + camera -> per-joint camera-frame depths w (..., J) in mm, float32.
 
     Attributes:
-      dim_l: width of the embedding and of the residual blocks (paper: dim_l; 1024).
+      dim_l: width of the embedding and of the residual blocks (the paper's dim_l, whose value it
+        does not give; Martinez et al. 2017 and ElePose use 1024).
       num_blocks: residual blocks of two Dense layers each (paper: 3).
       num_joints: J.
       dtype: compute dtype of the trunk (bfloat16 on GPU); params, the head, the depths and the
@@ -281,6 +305,8 @@ class LiftNet(nn.Module):
       camera_input: "invariant" (default) or "paper" (the raw [R|t], f, c, s; module
         docstring, "Camera input").
       max_depth_offset: the bound B of the depth offsets (module docstring; 0: free).
+      scale: "bone" (default) or "free", the paper's network-given root depth (module
+        docstring, "Scale").
     """
 
     dim_l: int = 1024
@@ -293,10 +319,15 @@ class LiftNet(nn.Module):
     scale_correction: float = 0.0
     camera_input: str = "invariant"
     max_depth_offset: float = DEFAULT_MAX_DEPTH_OFFSET
+    scale: str = "bone"
 
     def setup(self):
         if self.camera_model not in ("full", "weak"):
             raise ValueError(f"camera_model: expected 'full' or 'weak', got {self.camera_model!r}")
+        if self.scale not in SCALES:
+            raise ValueError(f"scale: expected one of {SCALES}, got {self.scale!r}")
+        if self.scale == "free" and self.scale_correction > 0.0:
+            raise ValueError("scale_correction: must be 0 with scale='free' (both use slot 0)")
         num_features(self.camera_input, self.num_joints)  # validates the name
         dense = lambda n, name: nn.Dense(
             n, dtype=self.dtype, param_dtype=jnp.float32, name=name
@@ -360,19 +391,16 @@ class LiftNet(nn.Module):
             scale_correction=self.scale_correction,
             depth_factor=factor,
             max_depth_offset=self.max_depth_offset,
+            scale=self.scale,
         )
 
 
-def depth_fn(model: LiftNet, params, seen_x2d: jax.Array | None = None):
-    """The `(x2d, cam, root_depth) -> depth` callable that `cycle.run_cycle` takes.
+def depth_fn(model: LiftNet, params):
+    """The `(x2d, cam, root_depth, seen_x2d) -> depth` callable that `cycle.run_cycle` takes
+    (`seen_x2d`: what the network sees instead of `x2d`, or None; `LiftNet.__call__`)."""
 
-    `seen_x2d`: what the network sees of the cycle's input pose in the *first* lift (a noisy
-    copy of it; `training.liftnet_task.augment_2d`); the second lift sees its input as is.
-    """
-
-    def fn(x2d, cam, root_depth=None):
-        seen = seen_x2d if root_depth is None else None
-        return model.apply(params, x2d, cam, root_depth, seen)
+    def fn(x2d, cam, root_depth=None, seen_x2d=None):
+        return model.apply(params, x2d, cam, root_depth, seen_x2d)
 
     return fn
 

@@ -65,6 +65,9 @@ class Settings(NamedTuple):
     weights: dict
     angle_range_deg: tuple[float, float]
     noise_2d: tuple[float, float, float]  # (std, outlier_prob, outlier_std): `augment_2d`
+    second_lift_root: str  # `cycle.SECOND_LIFT_ROOTS`
+    l2d_unit: str  # `losses.L2D_UNITS`
+    limbs: str  # `losses.LIMBS_FORMS`
     prior_frame: str = "image"  # the flow prior's coordinates (set from the prior itself)
 
 
@@ -87,7 +90,23 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
             "config.data.noise_2d: expected std >= 0, 0 <= outlier_prob <= 1, outlier_std >= 0, "
             f"got {nz.to_dict()}"
         )
-    return Settings(config.camera_model, config.supervision == "full", weights, (low, high), noise)
+    for name, value, allowed in (
+        ("model.second_lift_root", config.model.second_lift_root, cycle.SECOND_LIFT_ROOTS),
+        ("loss.l2d_unit", config.loss.l2d_unit, losses.L2D_UNITS),
+        ("loss.limbs", config.loss.limbs, losses.LIMBS_FORMS),
+    ):
+        if value not in allowed:
+            raise ValueError(f"config.{name}: expected one of {allowed}, got {value!r}")
+    return Settings(
+        config.camera_model,
+        config.supervision == "full",
+        weights,
+        (low, high),
+        noise,
+        config.model.second_lift_root,
+        config.loss.l2d_unit,
+        config.loss.limbs,
+    )
 
 
 def augment_2d(key: jax.Array, x2d: jax.Array, noise: tuple[float, float, float]) -> jax.Array:
@@ -100,7 +119,7 @@ def augment_2d(key: jax.Array, x2d: jax.Array, noise: tuple[float, float, float]
     noise is the same for a person 100 px or 2,000 px tall; for a person ~400 px tall that
     unit is ~110 px, so 5 px of noise is ~0.045 of it.
 
-    The noisy copy is what the network *sees* in the first lift (`liftnet.depth_fn`'s
+    The noisy copy is what the network *sees* in the first lift (`cycle.run_cycle`'s
     `seen_x2d`); the cycle's geometry (the rays the depths apply to, the rotation, the second
     lift) stays the clean 2D. With the noise in the geometry, the consistency terms pulled the
     lifts flat and the clean val error rose as the noise grew (BENCHMARKS.md); this way the
@@ -131,6 +150,7 @@ def make_model(config: ml_collections.ConfigDict, dtype=None) -> liftnet.LiftNet
         scale_correction=float(m.scale_correction),
         camera_input=m.camera_input,
         max_depth_offset=float(m.max_depth_offset),
+        scale=m.scale,
     )
 
 
@@ -275,8 +295,16 @@ class LiftNetTask:
     def loss(self, params, extra: dict, batch: dict, angle: jax.Array):
         """(total, (terms, cycle outputs)) of one batch (the step's objective)."""
         s = self.settings
-        lift_fn = liftnet.depth_fn(self.model, {"params": params}, batch.get("seen_x2d"))
-        out = cycle.run_cycle(lift_fn, batch["x2d"], batch["cam"], angle, s.camera_model)
+        lift_fn = liftnet.depth_fn(self.model, {"params": params})
+        out = cycle.run_cycle(
+            lift_fn,
+            batch["x2d"],
+            batch["cam"],
+            angle,
+            s.camera_model,
+            seen_x2d=batch.get("seen_x2d"),
+            second_lift_root=s.second_lift_root,
+        )
         total, terms = losses.liftnet_loss(
             out,
             extra["flow_prior"],
@@ -285,6 +313,8 @@ class LiftNetTask:
             y_gt=batch["y3d"] if s.supervised else None,
             cam=batch["cam"],
             prior_frame=s.prior_frame,
+            l2d_unit=s.l2d_unit,
+            limbs=s.limbs,
         )
         return total, (terms, out)
 
