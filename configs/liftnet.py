@@ -37,6 +37,7 @@ from __future__ import annotations
 import ml_collections
 
 from epoch_jax import cycle, flows, losses
+from epoch_jax.data import cameras
 from epoch_jax.models import liftnet
 from epoch_jax.training import sharding
 
@@ -82,6 +83,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.data.noise_2d = ml_collections.ConfigDict(
         {"std": 0.0, "outlier_prob": 0.0, "outlier_std": 0.0}
     )
+    # "Estimated cameras": the model is given a perturbed camera (train and val) while the 2D
+    # was rendered through the true one; zeros = the true camera. The paper's LiftNet consumes
+    # estimated cameras; cameras.estimated_camera_noise_config() holds a plausible level.
+    config.data.camera_noise = cameras.default_camera_noise_config()
 
     # ------------------------------------------------------------------ model
     config.model = ml_collections.ConfigDict()
