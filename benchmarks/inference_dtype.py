@@ -3,7 +3,7 @@
 `inference.LiftNetParams.model()` and `end_to_end.RegNetParams.model()` build their networks in
 float32 ("inference computes in float32 whatever the training's compute dtype was"), and the
 library has no other inference dtype. `with_compute_dtype` changes only that: the same fp32
-variables, the networks' compute dtype from `training.precision.compute_dtype` (the policy of
+variables, the networks' compute dtype from `precision.compute_dtype` (the policy of
 training), so the bf16 parts are those of a bf16 training step: LiftNet's trunk and the ResNet
 encoder; LiftNet's head and depths, RegNet's pooled features and capsule decoder, the crop and
 the geometry stay float32. The views are pytrees like their parents (registered subclasses),
@@ -14,8 +14,7 @@ from __future__ import annotations
 
 import jax
 
-from epoch_jax import end_to_end, inference
-from epoch_jax.training import precision
+from epoch_jax import end_to_end, inference, precision
 
 
 @jax.tree_util.register_pytree_node_class

@@ -32,9 +32,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from epoch_jax import flows
+from epoch_jax import flows, precision
 from epoch_jax.data import synthetic_images
-from epoch_jax.training import loop, precision
+from epoch_jax.training import loop
 from epoch_jax.training.regnet_task import SUMMARY_JSON, RegNetTask
 
 REPO = Path(__file__).resolve().parents[1]

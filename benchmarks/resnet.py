@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from epoch_jax import precision
 from epoch_jax.models import resnet
-from epoch_jax.training import precision
 
 
 def main() -> None:

@@ -12,7 +12,8 @@ import numpy as np
 import optax
 import pytest
 
-from epoch_jax.training import checkpoints, loop, metrics_log, precision, registry
+from epoch_jax import precision
+from epoch_jax.training import checkpoints, loop, metrics_log, registry
 from epoch_jax.training.state import TrainState
 
 _W_TRUE = np.array([[1.0], [-2.0], [0.5]], np.float32)

@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from epoch_jax import camera, skeleton
+from epoch_jax import camera, losses, precision, rle, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.models import resnet
 
@@ -196,8 +196,6 @@ def default_template_m() -> tuple[float, ...]:
 
 def build(encoder_config: Any, num_joints: int = skeleton.NUM_JOINTS) -> RegNet:
     """The RegNet module for an encoder config (`stage_sizes`, `width`, `dtype`)."""
-    from epoch_jax.training import precision
-
     get = lambda name, default: resnet._config_get(encoder_config, name, default)
     return RegNet(
         stage_sizes=tuple(get("stage_sizes", resnet.RESNET50_STAGE_SIZES)),
@@ -353,8 +351,6 @@ def regnet_loss(
     Returns:
       (total, terms): "rle" (unscaled, `rle.rle_loss`), "rle_scaled", "bone", "limbs", "nf".
     """
-    from epoch_jax import losses, rle
-
     w = losses.check_weights(weights, DEFAULT_WEIGHTS, flow_prior)
     if joint_weight is None:
         joint_weight = jnp.broadcast_to(

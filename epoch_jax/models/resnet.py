@@ -18,7 +18,7 @@ Submodule names follow the torchvision keys (`conv1`, `bn1`, `layer2_0/conv2`,
 
 Inputs are NHWC images normalised with the ImageNet mean and std (`IMAGENET_MEAN`,
 `IMAGENET_STD`). Parameters are float32; `dtype` sets the compute dtype (bfloat16 on
-accelerators, see `training.precision.compute_dtype`). BatchNorm statistics and the final
+accelerators, see `precision.compute_dtype`). BatchNorm statistics and the final
 pooling are in float32.
 """
 
@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
-from epoch_jax.training import precision
+from epoch_jax import precision
 
 # He et al., "Deep Residual Learning for Image Recognition" (2016), Table 1, 50-layer column.
 RESNET50_STAGE_SIZES = (3, 4, 6, 3)

@@ -41,10 +41,19 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, evaluation, flows, losses, metrics, normalization, skeleton
+from epoch_jax import (
+    camera,
+    cycle,
+    evaluation,
+    flows,
+    losses,
+    metrics,
+    normalization,
+    precision,
+    skeleton,
+)
 from epoch_jax.camera import Camera
 from epoch_jax.models import liftnet
-from epoch_jax.training import precision
 from epoch_jax.training.flow_task import frame_points, make_optimizer, prior_for
 from epoch_jax.training.state import TrainState
 

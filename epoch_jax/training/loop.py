@@ -43,9 +43,9 @@ from absl import logging
 from jax.experimental import multihost_utils
 from tqdm.auto import tqdm
 
-from epoch_jax import fileio
+from epoch_jax import fileio, precision
 from epoch_jax.data.batching import EpochIterator
-from epoch_jax.training import distributed, metrics_log, precision, sharding
+from epoch_jax.training import distributed, metrics_log, sharding
 from epoch_jax.training.checkpoints import CHECKPOINT_DIR, Checkpointer, abstract_like
 from epoch_jax.training.task import Task
 

@@ -3,6 +3,10 @@
 Parameters (and optimizer state, gradients, BatchNorm statistics) always stay float32; only the
 compute dtype of the networks changes. Flows and log-determinants stay float32 whatever this
 says (their bf16 error is far above the tolerances; see `reference/jax-ecosystem.md` §5).
+
+It sits below the networks (models/resnet.py and models/regnet.py build with it, training and
+the readers of runs pass it on): a dtype rule of plain JAX that reads neither files nor flags,
+so no model has to import training to learn its compute dtype.
 """
 
 from __future__ import annotations
