@@ -17,7 +17,7 @@ and writes, for an image `photo.jpg`:
   runs used {"workdir", "step"}.
 
 The box (left, top, width, height) in image pixels should be a tight square around the person
-centred on the pelvis, as RegNet was trained on (`data.images.square_box`); without `--box`
+centred on the pelvis, as RegNet was trained on (`imaging.square_box`); without `--box`
 the whole image is the box. `main(argv)` returns the JSON record (plus the written paths
 under "outputs"). Errors the user can fix (a missing, damaged or truncated image, a missing
 run, a bad box) print one line on stderr and exit with status 2 (`epoch_jax.cli`, whose

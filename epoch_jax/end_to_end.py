@@ -9,14 +9,14 @@ Inputs (batched):
   each one's true (W, H). The padding must be zeros: the crop reads the padded array, and
   zeros are exactly the black border that `data.images.crop_image` pads training crops with.
 - `boxes` (B, 4) (left, top, width, height) in full-image px, as in training (RegNet learns
-  on pelvis-centred square boxes, `data.images.square_box`; a tight square box around the
+  on pelvis-centred square boxes, `imaging.square_box`; a tight square box around the
   person works best, any box is accepted).
 
 Pipeline (`regnet_estimate` = `crop_images` + `regnet_from_crops`, then `estimate`):
 1. `crop_images`: the box resized to the S x S crop exactly as the training crops were made
-   (`data.images.crop_image`: the geometry of `crop_matrix`, u_crop = k (u - left) with
+   (`data.images.crop_image`: the geometry of `imaging.crop_matrix`, u_crop = k (u - left) with
    pixel centres at +0.5; bilinear with a zero border; the integer area pre-shrink when the
-   box is more than `data.images.ANTIALIAS_FACTOR` (2) times the crop), as one jittable
+   box is more than `imaging.ANTIALIAS_FACTOR` (2) times the crop), as one jittable
    linear map. It equals `crop_image` up to OpenCV's uint8 roundings (< 1 grey level;
    measured on the synthetic images: mean 0.2, max 0.96 at shrink factors 2.3 to 21; plain
    bilinear, without the pre-shrink, is off by a mean of 1.5 to 12 and a max of 37 to 93
@@ -44,10 +44,9 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from epoch_jax import camera, inference
+from epoch_jax import camera, imaging, inference
 from epoch_jax.camera import Camera
-from epoch_jax.data import images as image_data
-from epoch_jax.models import regnet
+from epoch_jax.models import regnet, resnet
 
 # Exact float32 sums for the crop's weight matrices: on GPU the default precision of a
 # float32 matmul is TF32 (a 10-bit mantissa: ~5e-4 relative, ~0.1 grey level on 0..255).
@@ -232,7 +231,7 @@ def _axis_weights(start, size, true_size, shrink, n_out: int, n_in: int) -> jax.
     Both are linear, so their composition is one weight per (crop px, source px):
     - crop pixel i's centre, i + 0.5 in the edge convention, comes from u = start + (i + 0.5)
       size / n_out in source px, i.e. c_i = u / r - 0.5 in the shrunk image's pixel-centre
-      coordinates (`data.images.crop_matrix`), r = n / round(n / shrink) source px per shrunk
+      coordinates (`imaging.crop_matrix`), r = n / round(n / shrink) source px per shrunk
       px; bilinear: (1 - a) of shrunk px floor(c_i) and a of the next one;
     - shrunk px j averages the source px over [j r, (j + 1) r) (INTER_AREA), each source px
       x weighted by its overlap with that interval, / r.
@@ -260,7 +259,7 @@ def _crop_one(image, box, image_size, crop_size: int, antialias: bool) -> jax.Ar
     h, w = image.shape[:2]
     # `crop_image`: one integer shrink factor for both axes, from the box's smaller side.
     factor = jnp.minimum(box[2], box[3]) / crop_size
-    shrink = jnp.where(antialias & (factor > image_data.ANTIALIAS_FACTOR), jnp.floor(factor), 1.0)
+    shrink = jnp.where(antialias & (factor > imaging.ANTIALIAS_FACTOR), jnp.floor(factor), 1.0)
     wx = _axis_weights(box[0], box[2], image_size[0], shrink, crop_size, w)
     wy = _axis_weights(box[1], box[3], image_size[1], shrink, crop_size, h)
     # Separable: columns first, then rows (two small matmuls instead of a 4-D gather).
@@ -276,7 +275,7 @@ def crop_images(
     `data.images.crop_image` as one jittable, batched linear map (`_axis_weights`): the
     geometry of `crop_matrix` (the box [left, left + w] onto [0, S]), bilinear with zero
     outside the image, and with `antialias` the same integer area pre-shrink when the box's
-    smaller side is more than `data.images.ANTIALIAS_FACTOR` times S. The result is not rounded: it
+    smaller side is more than `imaging.ANTIALIAS_FACTOR` times S. The result is not rounded: it
     differs from `crop_image`'s uint8 by at most its roundings (0.5 grey level without the
     pre-shrink, 1 with it: OpenCV rounds the shrunk image too). Cost: two dense matmuls,
     ~S W H C multiply-adds per image (0.7 GFLOP for a 1000 px image and S = 224).
@@ -448,7 +447,7 @@ def regnet_from_crops(crops, boxes, image_sizes, params: RegNetParams) -> RegNet
     f, c, s = camera.psi_intrinsics(image_sizes, boxes, float(size), mu_h)
     capsules = params.model().apply(
         params.variables,
-        image_data.imagenet_input(crops),
+        resnet.imagenet_input(crops),
         regnet.intrinsics_features(f, c, s),
         train=False,
     )
@@ -462,7 +461,7 @@ def regnet_from_crops(crops, boxes, image_sizes, params: RegNetParams) -> RegNet
     )
     x_crop = regnet.scaled_to_crop_px(out.x_hat, size, mu_h)
     return RegNetEstimate(
-        x2d=image_data.crop_to_full_px(x_crop, boxes, size),
+        x2d=imaging.crop_to_full_px(x_crop, boxes, size),
         confidence=1.0 - jnp.mean(out.sigma_hat, axis=-1),
         cam=full_image_camera(out.cam, image_sizes),
         pose_world=out.y_hat,

@@ -24,9 +24,9 @@ from fixtures_keypoints import (
 )
 from test_end_to_end import make_runs
 
-from epoch_jax import camera, demo, in_the_wild, keypoints, skeleton
+from epoch_jax import camera, demo, imaging, in_the_wild, keypoints, skeleton
 from epoch_jax.camera import Camera
-from epoch_jax.data import cameras, images, render, synthetic, synthetic_images
+from epoch_jax.data import cameras, render, synthetic, synthetic_images
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -49,7 +49,7 @@ def photo(tmp_path_factory):
     image = synthetic_images.render_image(out["x2d"][0], out["y3d"][0], out["cam"][0], size, rng)
     path = tmp_path_factory.mktemp("photo") / "person.jpg"
     assert cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-    return path, images.square_box(out["x2d"][0])
+    return path, imaging.square_box(out["x2d"][0])
 
 
 def _argv(runs, image, workdir, *extra):

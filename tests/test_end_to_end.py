@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from epoch_jax import camera, end_to_end, flows, inference, skeleton
+from epoch_jax import camera, end_to_end, flows, imaging, inference, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.data import cameras, render, synthetic, synthetic_images
 from epoch_jax.data import images as image_data
@@ -172,7 +172,7 @@ def test_crop_antialias_equals_the_opencv_area_preshrink():
     out = render.render(pose, cam, image_size=size, pairing="paired")
     full = synthetic_images.render_image(out["x2d"][0], out["y3d"][0], out["cam"][0], size, rng)
     images, _, sizes, originals = make_images()
-    square = image_data.square_box(out["x2d"][0], margin=2.4)  # twice the training box
+    square = imaging.square_box(out["x2d"][0], margin=2.4)  # twice the training box
     cases = [  # (batch, image sizes, boxes, the originals)
         (full[None], None, [square], [full]),
         (full[None], None, [[30.5, 20.25, 150.0, 140.0]], [full]),
@@ -211,7 +211,7 @@ def test_full_image_camera_projects_like_the_crop_camera():
     ).astype(np.float32)
     cam_psi = camera.camera_from_gamma(gamma, f, c, s)
     pose = jnp.asarray(np.broadcast_to(regnet.template_pose_mm(), (n, 17, 3)), jnp.float32)
-    via_crop = image_data.crop_to_full_px(
+    via_crop = imaging.crop_to_full_px(
         regnet.scaled_to_crop_px(camera.project(pose, cam_psi), CROP, mu_h), boxes, CROP
     )
     cam = end_to_end.full_image_camera(cam_psi, sizes)
@@ -351,7 +351,7 @@ def test_regnet_estimate_equals_the_training_task_predict(runs, params, results)
     crops = end_to_end.crop_images(images, boxes, CROP)
     batch = {"image": crops, "box": boxes, "image_size": sizes, "x2d": np.zeros((2, 17, 2))}
     pred, per = jax.jit(task.predict)(state, batch)  # jitted: 1 s, eagerly 5 s
-    full = image_data.crop_to_full_px(per["pred_crop_px"], boxes, CROP)
+    full = imaging.crop_to_full_px(per["pred_crop_px"], boxes, CROP)
     np.testing.assert_allclose(out.x2d, full, atol=1e-3)
     np.testing.assert_allclose(out.regnet_pose, pred.y_hat, rtol=1e-5, atol=1e-2)
     np.testing.assert_allclose(out.cam.R, pred.cam.R, atol=1e-5)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from fixtures_datasets import write_3dhp_test_fixture, write_h36m_fixture
 
-from epoch_jax import camera, skeleton
+from epoch_jax import camera, imaging, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.data import h36m, images, synthetic_images
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
@@ -23,34 +23,36 @@ def test_square_box_is_pelvis_centred_and_holds_every_joint():
     x[:] = (100.0, 50.0)
     x[3] = (130.0, 90.0)  # the farthest joint: |dx| = 30, |dy| = 40
     x[10] = (80.0, 20.0)
-    box = images.square_box(x, margin=1.5)
+    box = imaging.square_box(x, margin=1.5)
     np.testing.assert_allclose(box, [100 - 60, 50 - 60, 120, 120])
     rng = np.random.default_rng(0)
     poses = _pose_2d(rng, 50)
-    boxes = images.square_box(poses)
+    boxes = imaging.square_box(poses)
     np.testing.assert_allclose(boxes[:, :2] + boxes[:, 2:] / 2, poses[:, skeleton.ROOT], atol=1e-3)
     assert np.all(poses >= boxes[:, None, :2]) and np.all(
         poses <= (boxes[:, :2] + boxes[:, 2:])[:, None]
     )
     # A degenerate pose gets the minimum size.
-    np.testing.assert_allclose(images.square_box(np.ones((17, 2)))[2:], images.MIN_BOX_PX)
+    np.testing.assert_allclose(imaging.square_box(np.ones((17, 2)))[2:], imaging.MIN_BOX_PX)
     with pytest.raises(ValueError, match="x2d"):
-        images.square_box(np.zeros((17, 3)))
+        imaging.square_box(np.zeros((17, 3)))
 
 
 def test_keypoint_maps_agree_with_camera_full_image_to_crop():
     rng = np.random.default_rng(1)
     x = _pose_2d(rng, 4)
-    box = images.square_box(x)
-    crop = images.full_to_crop_px(x, box, 64)
-    np.testing.assert_allclose(images.crop_to_full_px(crop, box, 64), x, atol=1e-3)
+    box = imaging.square_box(x)
+    crop = imaging.full_to_crop_px(x, box, 64)
+    np.testing.assert_allclose(imaging.crop_to_full_px(crop, box, 64), x, atol=1e-3)
     mu_h = 20.0
     scaled = np.asarray(camera.full_image_to_crop(x, box, 64.0, mu_h))
     np.testing.assert_allclose((crop - 32.0) / mu_h, scaled, atol=1e-5)
     # The box corners land on the crop corners.
     corners = np.stack([box[:, :2], box[:, :2] + box[:, 2:]], 1)
     np.testing.assert_allclose(
-        images.full_to_crop_px(corners, box, 64), [[0, 0], [64, 64]] * np.ones((4, 1, 1)), atol=1e-4
+        imaging.full_to_crop_px(corners, box, 64),
+        [[0, 0], [64, 64]] * np.ones((4, 1, 1)),
+        atol=1e-4,
     )
 
 
@@ -104,9 +106,9 @@ def test_crop_and_psi_keep_the_projection_consistent():
     rng = np.random.default_rng(2)
     pose = rng.normal(0, 300, (17, 3))
     x_full = np.asarray(camera.project(pose, full_cam))
-    box = images.square_box(x_full)
+    box = imaging.square_box(x_full)
     crop_size, mu_h = 96, 30.0
-    one_way = images.full_to_crop_px(x_full, box, crop_size)
+    one_way = imaging.full_to_crop_px(x_full, box, crop_size)
     f_psi, c_psi, s_psi = camera.psi_intrinsics(image_size, box, crop_size, mu_h)
     psi_cam = Camera(f_psi, c_psi, R, t, s_psi)
     other_way = np.asarray(camera.project(pose, psi_cam)) * mu_h + crop_size / 2
@@ -130,7 +132,7 @@ def test_crop_and_psi_keep_the_projection_consistent():
 def test_imagenet_input():
     x = np.zeros((1, 2, 2, 3), np.uint8)
     x[0, 0, 0] = 255
-    out = np.asarray(images.imagenet_input(x))
+    out = np.asarray(resnet.imagenet_input(x))
     mean, std = np.asarray(resnet.IMAGENET_MEAN), np.asarray(resnet.IMAGENET_STD)
     np.testing.assert_allclose(out[0, 0, 0], (1 - mean) / std, rtol=1e-6)
     np.testing.assert_allclose(out[0, 1, 1], -mean / std, rtol=1e-6)
@@ -200,7 +202,7 @@ def test_h36m_images_mmpose_layout(tmp_path):
     gt = fx["x2d_gt"]["S5"]["Photo 1"]
     expected = np.stack([gt[0][0], gt[0][5], gt[1][0], gt[2][0]])  # camera-major order
     np.testing.assert_allclose(data["x2d"], expected, atol=1e-3)
-    np.testing.assert_allclose(data["box"], images.square_box(expected))
+    np.testing.assert_allclose(data["box"], imaging.square_box(expected))
     levels = [int(np.median(crop)) for crop in data["image"][np.arange(4)]]
     assert levels == [40, 80, 160, 120]
     assert data["cam"].R.shape == (4, 3, 3) and data["y3d"].shape == (4, 17, 3)
@@ -249,7 +251,7 @@ def test_synthetic_image_set():
     proj = np.asarray(camera.project(data["y3d"], data["cam"]))
     np.testing.assert_allclose(proj, data["x2d"], atol=1e-2)
     assert np.all(data["x2d"] >= 0) and np.all(data["x2d"] <= 96)
-    np.testing.assert_allclose(data["box"], images.square_box(data["x2d"]))
+    np.testing.assert_allclose(data["box"], imaging.square_box(data["x2d"]))
     assert data["image"].std() > 10  # not blank
     again = synthetic_images.make_image_set(cfg, "train")
     np.testing.assert_array_equal(again["image"], data["image"])  # deterministic

@@ -9,9 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from epoch_jax import camera, losses, skeleton
+from epoch_jax import camera, imaging, losses, skeleton
 from epoch_jax.camera import Camera
-from epoch_jax.data import images
 from epoch_jax.models import regnet, resnet
 
 J = skeleton.NUM_JOINTS
@@ -158,7 +157,7 @@ def test_decode_reproduces_the_labels_of_a_known_camera():
     t = np.array([310.0, -140.0, w_p])  # the pelvis off the image centre
     full = Camera(np.full(2, np.hypot(*image_size)), image_size / 2, R, t)
     x_full = camera.project(pose, full)
-    box = images.square_box(np.asarray(x_full))
+    box = imaging.square_box(np.asarray(x_full))
     crop, mu_h = 224.0, 70.0
     target = camera.full_image_to_crop(x_full, box, crop, mu_h)
     f, c, s = camera.psi_intrinsics(image_size, box, crop, mu_h)

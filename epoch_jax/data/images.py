@@ -1,20 +1,8 @@
-"""RegNet's image inputs: the pelvis-centred square box, the OpenCV crop and resize, keypoints
-in crop coordinates, ImageNet normalisation, and image readers for Human3.6M and MPI-INF-3DHP.
+"""RegNet's image inputs: the OpenCV crop and resize, keypoints in crop coordinates, and image
+readers for Human3.6M and MPI-INF-3DHP.
 
-Pixel convention. 2D coordinates are continuous with pixel (i, j) covering [i, i + 1) x
-[j, j + 1): an image spans [0, W] x [0, H] and its centre is (W / 2, H / 2), the principal
-point that `camera.psi_intrinsics` assumes. The box [left, left + size] maps onto the crop
-[0, S] (`camera.full_image_to_crop` gives the same map in the crop-centred scaled units of the
-Psi camera). OpenCV (`warpAffine`, `resize`) puts pixel centres at integer coordinates, so
-`crop_matrix` includes the half-pixel shifts; tests/test_images.py checks the whole chain (a
-3D point drawn into a full image lands, after the crop, on the crop pixel its Psi projection
-gives).
-
-The box (`square_box`): a square centred on the pelvis (RegNet's input is "roughly centred on
-the pelvis", and the Gamma camera projects the pelvis to the crop centre exactly), with half
-side = `margin` times the largest horizontal or vertical distance of a joint from the pelvis,
-so every joint lies inside the crop. `DEFAULT_MARGIN` = 1.2 is the SPIN/mmpose box scale
-factor. The box may extend beyond the image; the crop pads with black there, as SPIN does.
+The crop geometry (pixel convention, the pelvis-centred square box, the box <-> crop maps)
+is `epoch_jax.imaging`; this module resamples pixels with OpenCV along it and reads images.
 
 Readers. Both return the same pytree as the synthetic set (`synthetic_images.make_image_set`)
 so that `training.loop` can batch them: ``{"image": ImageCrops (N, S, S, 3) uint8 (lazy,
@@ -51,21 +39,20 @@ from pathlib import Path
 
 import cv2
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from epoch_jax import fileio, skeleton
+from epoch_jax import camera, fileio
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
+from epoch_jax.imaging import (
+    ANTIALIAS_FACTOR,
+    DEFAULT_MARGIN,
+    crop_matrix,
+    full_to_crop_px,
+    square_box,
+)
 
 log = logging.getLogger(__name__)
 
-# SPIN / mmpose `preprocess_h36m.py`: the box is 1.2x the keypoints' extent.
-DEFAULT_MARGIN = 1.2
-# A box smaller than this (a degenerate pose, all joints at the pelvis) is widened to it.
-MIN_BOX_PX = 8.0
-# The crop resizes with area averaging first when it shrinks the box by more than this
-# factor: bilinear sampling alone aliases at large downscales.
-ANTIALIAS_FACTOR = 2.0
 BORDER_VALUE = (0, 0, 0)  # the padding outside the image (SPIN pads crops with zeros)
 
 DROP_MISSING_IMAGE = "missing_image"
@@ -86,58 +73,7 @@ MPI_TEST_IMAGES_LAYOUT = """\
 <path>/[mpi_inf_3dhp_test_set/]TS1/imageSequence/img_000001.jpg  ... TS1..TS6"""
 
 
-# ----------------------------------------------------------------------------- geometry
-def square_box(
-    x2d: np.ndarray, margin: float = DEFAULT_MARGIN, root: int = skeleton.ROOT
-) -> np.ndarray:
-    """Pelvis-centred square boxes around 2D poses: (..., J, 2) px -> (..., 4) (left, top, w, h).
-
-    Half side = margin x max_j max(|u_j - u_root|, |v_j - v_root|), at least MIN_BOX_PX / 2.
-    """
-    x2d = np.asarray(x2d, np.float64)
-    if x2d.ndim < 2 or x2d.shape[-1] != 2:
-        raise ValueError(f"x2d: expected shape (..., J, 2), got {x2d.shape}")
-    if margin <= 0:
-        raise ValueError(f"margin: expected > 0, got {margin}")
-    centre = x2d[..., root, :]
-    extent = np.max(np.abs(x2d - centre[..., None, :]), axis=(-1, -2))
-    half = np.maximum(margin * extent, MIN_BOX_PX / 2.0)
-    corner = centre - half[..., None]
-    size = np.stack([2.0 * half, 2.0 * half], axis=-1)
-    return np.concatenate([corner, size], axis=-1).astype(np.float32)
-
-
-def full_to_crop_px(x2d, box, crop_size: float):
-    """(..., J, 2) full-image px -> crop px: the box [corner, corner + size] onto [0, S].
-
-    Works on numpy and jax arrays alike. `camera.full_image_to_crop(x, box, S, mu_h)` equals
-    `(full_to_crop_px(x, box, S) - S / 2) / mu_h`.
-    """
-    box = box[..., None, :]
-    return (x2d - box[..., :2]) * (crop_size / box[..., 2:])
-
-
-def crop_to_full_px(x_crop, box, crop_size: float):
-    """Inverse of `full_to_crop_px`: (..., J, 2) crop px -> full-image px."""
-    box = box[..., None, :]
-    return x_crop * (box[..., 2:] / crop_size) + box[..., :2]
-
-
-def crop_matrix(box, crop_size: int) -> np.ndarray:
-    """The (2, 3) `cv2.warpAffine` matrix from full-image to crop pixels for one box.
-
-    In our edge convention the map is ``u_crop = k (u - left)``, k = S / width (per axis). In
-    OpenCV's centre convention (u_cv = u - 0.5) it is ``k (u_cv + 0.5 - left) - 0.5``.
-    """
-    left, top, w, h = (float(v) for v in np.asarray(box, np.float64).reshape(4))
-    if w <= 0 or h <= 0:
-        raise ValueError(f"box: expected a positive width and height, got {w}, {h}")
-    kx, ky = crop_size / w, crop_size / h
-    return np.array(
-        [[kx, 0.0, kx * (0.5 - left) - 0.5], [0.0, ky, ky * (0.5 - top) - 0.5]], np.float64
-    )
-
-
+# ----------------------------------------------------------------------------- crops
 def crop_image(
     image: np.ndarray, box, crop_size: int, *, antialias: bool = True, border=BORDER_VALUE
 ) -> np.ndarray:
@@ -194,8 +130,6 @@ def crop_sample(
       crop-centred scaled units (`camera.full_image_to_crop`), "x2d_crop_px": (J, 2) in crop
       pixels}.
     """
-    from epoch_jax import camera
-
     image = np.asarray(image)
     x2d = np.asarray(x2d, np.float32)
     box = square_box(x2d, margin) if box is None else np.asarray(box, np.float32).reshape(4)
@@ -211,13 +145,6 @@ def crop_sample(
         "x2d_crop": np.asarray(camera.full_image_to_crop(x2d, box, float(crop_size), mu_h)),
         "x2d_crop_px": full_to_crop_px(x2d, box, float(crop_size)),
     }
-
-
-def imagenet_input(images: jax.Array) -> jax.Array:
-    """(..., S, S, 3) uint8 RGB crops -> float32 ImageNet-normalised encoder input."""
-    from epoch_jax.models import resnet  # the constants live with the encoder
-
-    return resnet.normalize_images(jnp.asarray(images, jnp.float32) / 255.0)
 
 
 # ----------------------------------------------------------------------------- lazy crops

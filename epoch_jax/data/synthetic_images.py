@@ -16,7 +16,7 @@ loop, not realism: every image is made exactly as a real sample is consumed.
    filled quad and the head a disc, painted far to near. The left limbs take colours from a
    cool and the right limbs from a warm family (as clothing and the face tell left from right
    in real images); hues, shading and sizes vary per image.
-3. The pelvis-centred square box from the 2D labels (`images.square_box`) and the crop with
+3. The pelvis-centred square box from the 2D labels (`imaging.square_box`) and the crop with
    `images.crop_image` (OpenCV), exactly as for the real datasets, then pixel noise.
 
 The result is the dataset pytree of `data.images` with the crops in memory:
@@ -33,7 +33,7 @@ import cv2
 import ml_collections
 import numpy as np
 
-from epoch_jax import skeleton
+from epoch_jax import imaging, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.data import cameras, images, render, synthetic
 
@@ -238,7 +238,7 @@ def make_image_set(config_data, split: str) -> dict:
         raise ValueError(f"config.data.num_{split}: expected a positive image count, got {n}")
     seed = int(_cfg(config_data, "seed", 0))
     crop_size = int(_cfg(config_data, "crop_size", 64))
-    margin = float(_cfg(config_data, "box_margin", images.DEFAULT_MARGIN))
+    margin = float(_cfg(config_data, "box_margin", imaging.DEFAULT_MARGIN))
     cfg = _cfg(config_data, "synthetic_images", None) or default_config()
     image_size = np.asarray(cfg.image_size, np.float32)
     sid = _SPLIT_IDS[split]
@@ -263,7 +263,7 @@ def make_image_set(config_data, split: str) -> dict:
     cam = Camera(
         *(np.concatenate([getattr(k["cam"], f) for k in kept])[:n] for f in ("f", "c", "R", "t"))
     )
-    box = images.square_box(x2d, margin)
+    box = imaging.square_box(x2d, margin)
     crops = np.empty((n, crop_size, crop_size, 3), np.uint8)
     for i in range(n):
         full = render_image(x2d[i], y3d[i], cam[i], image_size, rng, cfg)

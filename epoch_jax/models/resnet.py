@@ -17,7 +17,10 @@ Submodule names follow the torchvision keys (`conv1`, `bn1`, `layer2_0/conv2`,
 `layer2_0/downsample_conv`, ...) so the key mapping in `convert_torch` is a string rule.
 
 Inputs are NHWC images normalised with the ImageNet mean and std (`IMAGENET_MEAN`,
-`IMAGENET_STD`). Parameters are float32; `dtype` sets the compute dtype (bfloat16 on
+`IMAGENET_STD`; `imagenet_input` turns uint8 crops into them). The normalisation lives here
+because the pretrained weights define it: it is the encoder's input contract, which training
+(`training.regnet_task`) and inference (`end_to_end`) both apply, while the data only makes
+uint8 crops. Parameters are float32; `dtype` sets the compute dtype (bfloat16 on
 accelerators, see `precision.compute_dtype`). BatchNorm statistics and the final
 pooling are in float32.
 """
@@ -79,6 +82,11 @@ def normalize_images(images: jax.Array) -> jax.Array:
     mean = jnp.asarray(IMAGENET_MEAN, jnp.float32)
     std = jnp.asarray(IMAGENET_STD, jnp.float32)
     return (jnp.asarray(images, jnp.float32) - mean) / std
+
+
+def imagenet_input(images: jax.Array) -> jax.Array:
+    """(..., S, S, 3) uint8 RGB crops -> float32 ImageNet-normalised encoder input."""
+    return normalize_images(jnp.asarray(images, jnp.float32) / 255.0)
 
 
 class Bottleneck(nn.Module):

@@ -15,7 +15,7 @@ make_optimizer`: global-norm clip, linear warmup, cosine decay to `end_lr_factor
 
 mu_h only sets the unit of the 2D coordinates (and so of sigma): the pixels a trained model
 predicts do not depend on it. The default fraction 0.35 is the mean pelvis-to-head-top 2D
-distance over the box side of `data.images.square_box` (margin 1.2) on the synthetic poses.
+distance over the box side of `imaging.square_box` (margin 1.2) on the synthetic poses.
 
 The NF prior (`config.flow`): `workdir` names a flow training run (`python train.py
 --model=flow`), whose `flow_prior.npz` is loaded; with an empty workdir a quick stand-in prior
@@ -49,9 +49,9 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, flows, losses, metrics, rle, skeleton
+from epoch_jax import camera, cycle, flows, imaging, losses, metrics, rle, skeleton
 from epoch_jax.data import images as image_data
-from epoch_jax.models import regnet
+from epoch_jax.models import regnet, resnet
 from epoch_jax.training.flow_task import (  # noqa: F401 (NoFlowPriorWarning: re-exported)
     NoFlowPriorWarning,
     make_optimizer,
@@ -100,7 +100,7 @@ def _prepare(settings: Settings, batch: dict):
     s = settings
     f, c, sc = camera.psi_intrinsics(batch["image_size"], batch["box"], s.crop_size, s.mu_h)
     target = camera.full_image_to_crop(batch["x2d"], batch["box"], s.crop_size, s.mu_h)
-    images = image_data.imagenet_input(batch["image"])
+    images = resnet.imagenet_input(batch["image"])
     return images, (f, c, sc), regnet.intrinsics_features(f, c, sc), target
 
 
@@ -250,7 +250,7 @@ class RegNetTask:
         caps = self.model.apply(state.variables(state.params["net"]), images, feats, train=False)
         out = regnet.decode(caps, f, c, sc, depth_ref_mm=s.depth_ref_mm, attention=s.attention)
         pred_crop = regnet.scaled_to_crop_px(out.x_hat, s.crop_size, s.mu_h)
-        pred_full = image_data.crop_to_full_px(pred_crop, batch["box"], s.crop_size)
+        pred_full = imaging.crop_to_full_px(pred_crop, batch["box"], s.crop_size)
         per = {
             "pred_crop_px": pred_crop,
             "err2d_px": jnp.mean(jnp.linalg.norm(pred_full - batch["x2d"], axis=-1), -1),
@@ -294,15 +294,15 @@ class RegNetTask:
         coordinates placed in each val box (`mean_pose_err2d_px`), and the mean training
         camera tilt (`mean_cam_up_err_deg`)."""
         s = self.settings
-        mean_crop = np.mean(image_data.full_to_crop_px(train["x2d"], train["box"], s.crop_size), 0)
-        pred = image_data.crop_to_full_px(mean_crop[None], val["box"], s.crop_size)
+        mean_crop = np.mean(imaging.full_to_crop_px(train["x2d"], train["box"], s.crop_size), 0)
+        pred = imaging.crop_to_full_px(mean_crop[None], val["box"], s.crop_size)
         out = {
             "mean_pose_err2d_px": float(np.mean(np.linalg.norm(pred - val["x2d"], axis=-1))),
             "mean_pose_err2d_crop_px": float(
                 np.mean(
                     np.linalg.norm(
                         mean_crop[None]
-                        - image_data.full_to_crop_px(val["x2d"], val["box"], s.crop_size),
+                        - imaging.full_to_crop_px(val["x2d"], val["box"], s.crop_size),
                         axis=-1,
                     )
                 )
@@ -336,7 +336,7 @@ class RegNetTask:
             idx = np.linspace(0, len(data["x2d"]) - 1, n).astype(int)
             subset = jax.tree.map(lambda a: a[idx], data)
             pred = self.per_sample_metrics(state, subset, self.eval_batch_size(config, data))
-            gt = image_data.full_to_crop_px(subset["x2d"], subset["box"], self.settings.crop_size)
+            gt = imaging.full_to_crop_px(subset["x2d"], subset["box"], self.settings.crop_size)
             plot_predictions(
                 workdir / PREDICTIONS_PNG, np.asarray(subset["image"]), gt, pred["pred_crop_px"]
             )
