@@ -12,7 +12,7 @@ import pytest
 from flax import traverse_util
 from numpy.lib.stride_tricks import sliding_window_view
 
-from epoch_jax.models import convert_torch, resnet
+from epoch_jax.models import convert_torch, resnet, resnet_weights
 
 TINY_STAGES = (1, 1, 1, 1)
 TINY_WIDTH = 8
@@ -234,13 +234,13 @@ def test_resnet50_torchvision_keys_convert_to_exact_flax_tree(resnet50_shapes):
     flat_want = traverse_util.flatten_dict(resnet50_shapes)
     mapped = {}
     for key, shape in shapes.items():
-        if convert_torch.is_ignored_key(key):
+        if resnet_weights.is_ignored_key(key):
             assert key.startswith("fc.") or key.endswith("num_batches_tracked"), key
             continue
-        path = convert_torch.torch_key_to_flax_path(key)
+        path = resnet_weights.torch_key_to_flax_path(key)
         assert path is not None, key
         assert path not in mapped, (key, mapped.get(path))
-        assert convert_torch.flax_path_to_torch_key(path) == key
+        assert resnet_weights.flax_path_to_torch_key(path) == key
         want_shape = (shape[2], shape[3], shape[1], shape[0]) if len(shape) == 4 else shape
         assert tuple(flat_want[path].shape) == want_shape, key
         mapped[path] = key
@@ -362,8 +362,8 @@ def test_non_finite_weights_are_rejected(tiny):
 def test_save_load_and_init_resnet(tiny, tmp_path):
     _, variables, _, model = tiny
     path = tmp_path / "tiny.msgpack"
-    convert_torch.save_flax_params(path, variables)
-    loaded = convert_torch.load_flax_params(path)
+    resnet_weights.save_flax_params(path, variables)
+    loaded = resnet_weights.load_flax_params(path)
     jax.tree.map(np.testing.assert_array_equal, loaded, variables)
 
     config = {"stage_sizes": TINY_STAGES, "width": TINY_WIDTH, "dtype": "float32"}
@@ -378,7 +378,7 @@ def test_save_load_and_init_resnet(tiny, tmp_path):
         resnet.init_resnet(config, jax.random.key(0), weights_path=tmp_path / "nope.msgpack")
     (tmp_path / "junk.msgpack").write_bytes(b"\x00not msgpack")
     with pytest.raises(ValueError, match=r"junk\.msgpack"):
-        convert_torch.load_flax_params(tmp_path / "junk.msgpack")
+        resnet_weights.load_flax_params(tmp_path / "junk.msgpack")
 
 
 def test_random_init_warns_loudly():
@@ -403,7 +403,7 @@ def test_cli_converts_npz_state_dict(tiny, tmp_path):
     src, dst = tmp_path / "sd.npz", tmp_path / "out.msgpack"
     np.savez(src, **{f"module.{k}": v for k, v in sd.items()})
     assert convert_torch.main([str(src), str(dst), "--stage-sizes", "1,1,1,1", "--width", "8"]) == 0
-    jax.tree.map(np.testing.assert_array_equal, convert_torch.load_flax_params(dst), variables)
+    jax.tree.map(np.testing.assert_array_equal, resnet_weights.load_flax_params(dst), variables)
 
 
 def test_load_torch_checkpoint_without_torch_says_how_to_install(tmp_path):

@@ -14,7 +14,7 @@ features:
 - No fc head: the output is the global-average-pooled feature, (B, 2048) for ResNet-50.
 
 Submodule names follow the torchvision keys (`conv1`, `bn1`, `layer2_0/conv2`,
-`layer2_0/downsample_conv`, ...) so the key mapping in `convert_torch` is a string rule.
+`layer2_0/downsample_conv`, ...) so the key mapping in `resnet_weights` is a string rule.
 
 Inputs are NHWC images normalised with the ImageNet mean and std (`IMAGENET_MEAN`,
 `IMAGENET_STD`; `imagenet_input` turns uint8 crops into them). The normalisation lives here
@@ -40,6 +40,7 @@ import numpy as np
 from absl import logging
 
 from epoch_jax import precision
+from epoch_jax.models import resnet_weights
 
 # He et al., "Deep Residual Learning for Image Recognition" (2016), Table 1, 50-layer column.
 RESNET50_STAGE_SIZES = (3, 4, 6, 3)
@@ -258,11 +259,8 @@ def init_resnet(
         # jit: op-by-op init dispatches (and compiles) every conv and BN separately.
         return model, dict(jax.jit(model.init)(key, dummy))
 
-    # Imported here: convert_torch builds on this module.
-    from epoch_jax.models import convert_torch
-
-    loaded = convert_torch.load_flax_params(path)
-    convert_torch.check_variables(loaded, variable_shapes(model), source=str(path))
+    loaded = resnet_weights.load_flax_params(path)
+    resnet_weights.check_variables(loaded, variable_shapes(model), source=str(path))
     variables = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), loaded)
     logging.info("ResNet encoder weights loaded from %s", path)
     return model, variables
