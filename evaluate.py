@@ -23,7 +23,7 @@ metrics function meant to be shared with training validation).
   test set); for `mocap` the whole file unless `--config.data.split` names one.
 - `--input=gt` (default) lifts the dataset's 2D ground truth (Human3.6M's published 2D; for
   its CPN detections pass `--config.data.input_2d=cpn`) through the dataset's cameras.
-- From images (the datasets with images: `epoch_jax.data.images.IMAGE_DATASETS`):
+- From images (the datasets with images: `epoch_jax.data.pipeline.IMAGE_DATASETS`):
   `--model=epoch` (or `--model=liftnet --input=pred`, the same thing: the paper's "Pred"
   rows) runs RegNet on each frame's crop for the 2D pose and the camera and lifts them with
   the LiftNet of DIR; `--model=regnet` scores RegNet's own 3D pose (DIR is then the RegNet
@@ -408,7 +408,7 @@ def run(args: Args, out: TextIO = sys.stdout) -> dict[str, Path]:
     from epoch_jax.training import loop
 
     if reads_images(args):
-        from epoch_jax.data.images import IMAGE_DATASETS
+        from epoch_jax.data.pipeline import IMAGE_DATASETS
 
         if args.dataset not in IMAGE_DATASETS:
             raise UserError(

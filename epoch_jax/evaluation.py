@@ -407,7 +407,7 @@ def load_data(config_data, split: str | None = None) -> dict[str, Any]:
 
 
 def load_image_data(config_data, split: str | None = None) -> dict[str, Any]:
-    """Load an image dataset (`data.images.IMAGE_DATASETS`) for a model that reads images
+    """Load an image dataset (`data.pipeline.IMAGE_DATASETS`) for a model that reads images
     (`evaluate.py --model=regnet|epoch`).
 
     Args:
@@ -415,7 +415,7 @@ def load_image_data(config_data, split: str | None = None) -> dict[str, Any]:
         `path`, `image_root`, ...).
       split: None for the protocol's split.
     Returns:
-      `data.images.make_image_data`'s pytree (`image` (N, S, S, 3) uint8 crops, possibly lazy,
+      `data.pipeline.make_image_data`'s pytree (`image` (N, S, S, 3) uint8 crops, possibly lazy,
       `box`, `image_size`, `x2d` full-image px, `y3d` world mm, `cam` the ground-truth
       cameras) with `report`.
 
@@ -427,17 +427,17 @@ def load_image_data(config_data, split: str | None = None) -> dict[str, Any]:
     camera only chooses the frame in which errors are reported; nothing of it enters the
     prediction.
     """
-    from epoch_jax.data import images
+    from epoch_jax.data import pipeline
 
     cfg = config_data.to_dict() if hasattr(config_data, "to_dict") else dict(config_data)
     protocol = get_protocol(cfg.get("name", "synthetic_images"))
-    if protocol.name not in images.IMAGE_DATASETS:
+    if protocol.name not in pipeline.IMAGE_DATASETS:
         raise ValueError(
             f"dataset {protocol.name!r} has no images here: expected one of "
-            f"{images.IMAGE_DATASETS} for a model that reads images"
+            f"{pipeline.IMAGE_DATASETS} for a model that reads images"
         )
     split = protocol.split if split in (None, "") else split
-    data = images.make_image_data(ml_collections.ConfigDict(cfg), split)
+    data = pipeline.make_image_data(ml_collections.ConfigDict(cfg), split)
     data["report"] = {"split": split, "n_frames": int(np.shape(data["y3d"])[0])}
     return data
 

@@ -20,7 +20,7 @@ from test_end_to_end import get_config, make_runs
 
 from epoch_jax import camera, end_to_end, losses
 from epoch_jax.camera import Camera
-from epoch_jax.data import images, regnet_inputs
+from epoch_jax.data import pipeline, regnet_inputs
 from epoch_jax.training import loop
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,7 +38,7 @@ def val_inputs(runs):
     config = loop.read_run_config(runs["regnet"])["config"]["data"]
     import ml_collections
 
-    return data, images.make_image_data(ml_collections.ConfigDict(config), "val")
+    return data, pipeline.make_image_data(ml_collections.ConfigDict(config), "val")
 
 
 def test_lifting_data_from_regnet_is_regnets_estimate(runs, val_inputs):

@@ -48,6 +48,7 @@ from epoch_jax.data.errors import (
     nonfinite_frames,
     require_keys,
 )
+from epoch_jax.data.splits import dataset_split
 
 log = logging.getLogger(__name__)
 
@@ -191,13 +192,6 @@ def subsample_step(config_data) -> int:
     if int(step) != step or int(step) < 1:
         raise ValueError(f"config.data.subsample: expected a positive integer, got {step!r}")
     return int(step)
-
-
-def resolve_split(config_data, split: str) -> str:
-    """The dataset split for a pipeline role: `config.data.split[role]` when set, else the role."""
-    from epoch_jax.data.pipeline import dataset_split  # the pipeline imports loaders lazily
-
-    return dataset_split(config_data, split)
 
 
 def assemble(chunks: list[dict[str, np.ndarray]], drops: dict, what: str) -> dict:
@@ -383,7 +377,7 @@ def load(config_data, split: str) -> dict:
       `camera_index` (N,) int; and `drops`, the dropped samples by reason plus `total` and
       `kept` (the pipeline pops it before batching).
     """
-    split = resolve_split(config_data, split)
+    split = dataset_split(config_data, split)
     input_2d = config_data.get("input_2d", "gt")
     check_option("input_2d", input_2d, INPUT_2D_CHOICES)
     nan_policy = config_data.get("nan_policy", "error")

@@ -5,9 +5,10 @@ The crop geometry (pixel convention, the pelvis-centred square box, the box <-> 
 is `epoch_jax.imaging`; this module resamples pixels with OpenCV along it and reads images.
 
 Readers. Both return the same pytree as the synthetic set (`synthetic_images.make_image_set`)
-so that `training.loop` can batch them: ``{"image": ImageCrops (N, S, S, 3) uint8 (lazy,
-read on indexing), "x2d": (N, 17, 2) full-image px, "box": (N, 4), "image_size": (N, 2),
-"y3d": (N, 17, 3) world mm, "cam": Camera (N,)}`` plus a "drops" report that the caller pops.
+so that `training.loop` can batch them (`data.pipeline.make_image_data` picks one by name):
+``{"image": ImageCrops (N, S, S, 3) uint8 (lazy, read on indexing), "x2d": (N, 17, 2)
+full-image px, "box": (N, 4), "image_size": (N, 2), "y3d": (N, 17, 3) world mm, "cam":
+Camera (N,)}`` plus a "drops" report that the caller pops.
 
 - Human3.6M, extracted frames (`load_h36m_images`): 2D labels, 3D and cameras from the
   VideoPose3D npz files (`epoch_jax.data.h36m.load`, `config.data.path`), images from
@@ -42,6 +43,7 @@ import jax
 import numpy as np
 
 from epoch_jax import camera, fileio
+from epoch_jax.data import h36m, mpi_inf_3dhp
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 from epoch_jax.imaging import (
     ANTIALIAS_FACTOR,
@@ -326,8 +328,6 @@ def load_h36m_images(config_data, split: str) -> dict:
         template), `crop_size`, `box_margin`, `num_threads`.
       split: "train" (S1, S5, S6, S7, S8) or "val" / "test" (S9, S11).
     """
-    from epoch_jax.data import h36m
-
     root = config_data.get("image_root", "") or ""
     if not root or not Path(root).expanduser().is_dir():
         raise DatasetNotFoundError(
@@ -385,8 +385,6 @@ def load_3dhp_test_images(config_data, split: str = "test") -> dict:
       split: "test" / "val" (the test set is the only one with published images per frame
         here; the training set ships videos).
     """
-    from epoch_jax.data import mpi_inf_3dhp
-
     if split == "train":
         raise ValueError(
             "MPI-INF-3DHP images: only the test set is read (its frames are published as "
@@ -406,28 +404,3 @@ def load_3dhp_test_images(config_data, split: str = "test") -> dict:
             [paths[0] if paths else "TS*/imageSequence/img_*.jpg"],
         )  # fmt: skip
     return _finish(labels, keep, paths, drops, config_data, f"MPI-INF-3DHP test images {split}")
-
-
-IMAGE_DATASETS = ("synthetic_images", "h36m", "mpi_inf_3dhp")
-
-
-def make_image_data(config_data, split: str) -> dict:
-    """RegNet's dataset for a split: `config_data.name` in `IMAGE_DATASETS`.
-
-    Returns the pytree of the module docstring with the "drops" report removed (logged).
-    """
-    name = config_data.get("name", "synthetic_images")
-    if name == "synthetic_images":
-        from epoch_jax.data import synthetic_images
-
-        data = synthetic_images.make_image_set(config_data, split)
-    elif name == "h36m":
-        data = load_h36m_images(config_data, split)
-    elif name == "mpi_inf_3dhp":
-        data = load_3dhp_test_images(config_data, split)
-    else:
-        raise ValueError(f"config.data.name: expected one of {IMAGE_DATASETS}, got {name!r}")
-    drops = data.pop("drops", None)
-    if drops:
-        log.info("%s/%s image set: %s", name, split, drops)
-    return data

@@ -41,7 +41,9 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import h5py
 import numpy as np
+import scipy.io
 
 from epoch_jax import fileio, skeleton
 from epoch_jax.camera import MIN_DEPTH_MM
@@ -61,9 +63,9 @@ from epoch_jax.data.h36m import (
     check_option,
     chunk_camera,
     finite_frames,
-    resolve_split,
     subsample_step,
 )
+from epoch_jax.data.splits import dataset_split
 
 log = logging.getLogger(__name__)
 
@@ -326,8 +328,6 @@ def world_up_axis(cameras: list[dict], path="camera.calibration") -> str:
 
 def _loadmat_v5(path: Path) -> dict:
     """`scipy.io.loadmat` (MATLAB v5); any failure of the parser is a `DatasetFormatError`."""
-    import scipy.io
-
     try:
         return scipy.io.loadmat(str(path))
     except Exception as err:  # MatReadError, ValueError, zlib / struct errors...
@@ -393,8 +393,6 @@ def load_test_annot(path) -> dict[str, np.ndarray]:
     `univ_annot3` (N, 17, 3) mm (camera frame), `valid_frame` (N,) bool,
     `activity_annotation` (N,) int, and `format` ("hdf5" | "v5").
     """
-    import h5py
-
     path = Path(path)
     if not path.is_file():
         raise DatasetNotFoundError(DATASET, path, EXPECTED_LAYOUT_TEST, SOURCE_URL, [path.name])
@@ -536,7 +534,7 @@ def load(config_data, split: str) -> dict:
       img_{frame+1:06d}.jpg), `camera_index` (N,) int (0 for the single test camera); and
       `drops`, the dropped samples by reason plus `total` and `kept`.
     """
-    split = resolve_split(config_data, split)
+    split = dataset_split(config_data, split)
     check_option("split", split, ("train", "test", "val", "validation"))
     nan_policy = config_data.get("nan_policy", "error")
     check_option("nan_policy", nan_policy, NAN_POLICIES)

@@ -1,4 +1,4 @@
-"""Lifting data for training and evaluation: 3D poses -> 2D through a camera rig.
+"""Datasets by name: lifting data (3D poses -> 2D through a camera rig) and RegNet's image sets.
 
 `make_lifting_data(config_data, split)` is the one entry point. It dispatches on
 `config_data.name`:
@@ -21,7 +21,17 @@ Pose-camera pairs that cannot be rendered are dropped and reported (logged as a 
 returned with `return_report=True`).
 
 `split` is a role ("train", "val", ...); `config_data.split[role]` names the dataset's split
-for it (e.g. the mocap npz's "train" / "val"), the role itself when absent.
+for it (e.g. the mocap npz's "train" / "val"), the role itself when absent
+(`splits.dataset_split`).
+
+`make_image_data(config_data, split)` is the same entry point for RegNet's image sets
+(`IMAGE_DATASETS`: `data.synthetic_images`, or the image readers of `data.images`).
+
+Imports run one way: the pipeline imports the loaders, no loader imports the pipeline. The
+real-dataset readers are imported by module name when `config_data.name` asks for one (a
+registry, not a cycle workaround): a run on the synthetic or mocap data does not load the
+readers' h5py, scipy.io and OpenCV image stack, and a test can stand a fake in for a reader
+module (tests/test_pipeline.py).
 """
 
 from __future__ import annotations
@@ -39,17 +49,26 @@ import numpy as np
 from epoch_jax import keypoints
 from epoch_jax.camera import Camera
 from epoch_jax.data import cameras, mocap, render, synthetic
+from epoch_jax.data.splits import dataset_split
 
 log = logging.getLogger(__name__)
 
 DATASETS: tuple[str, ...] = ("synthetic", "mocap", "h36m", "mpi_inf_3dhp", "3dpw")
 RIGS: tuple[str, ...] = ("h36m", "random", "any")  # `config.data.rig` besides "auto"
-# Modules of the real-dataset loaders, imported lazily by name.
+# The real-dataset loaders by module name (`load(config_data, split) -> dict`), imported when
+# `config.data.name` asks for one (module docstring).
 _LOADER_MODULES = {
     "h36m": "epoch_jax.data.h36m",
     "mpi_inf_3dhp": "epoch_jax.data.mpi_inf_3dhp",
     "3dpw": "epoch_jax.data.pw3d",
 }
+# RegNet's image sets: (module, function(config_data, split) -> dict), imported the same way.
+_IMAGE_READERS = {
+    "synthetic_images": ("epoch_jax.data.synthetic_images", "make_image_set"),
+    "h36m": ("epoch_jax.data.images", "load_h36m_images"),
+    "mpi_inf_3dhp": ("epoch_jax.data.images", "load_3dhp_test_images"),
+}
+IMAGE_DATASETS: tuple[str, ...] = tuple(_IMAGE_READERS)
 # Seed offsets that keep the splits' synthetic poses and cameras independent.
 _SPLIT_IDS = {"train": 0, "val": 1, "test": 2}
 
@@ -132,16 +151,6 @@ def _keys(cfg) -> list[str]:
     if isinstance(cfg, ml_collections.ConfigDict | Mapping):
         return list(cfg.keys())
     return [k for k in vars(cfg) if not k.startswith("_")]
-
-
-def dataset_split(config_data, split: str) -> str:
-    """The dataset's split name for a role: `config_data.split[role]`, the role itself when
-    unset or empty; a plain string `config_data.split` names one split for every role."""
-    names = _get(config_data, "split")
-    if isinstance(names, str):
-        return names
-    mapped = _get(names, split) if names is not None else None
-    return split if mapped in (None, "") else mapped
 
 
 def _split_id(split: str) -> int:
@@ -315,3 +324,23 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
         )
     report = {"dataset": name, "split": split, "num_poses": num_poses, "drops": drops}
     return (data, report) if return_report else data
+
+
+# ----------------------------------------------------------------------------- images
+
+
+def make_image_data(config_data, split: str) -> dict:
+    """RegNet's dataset for a split: `config_data.name` in `IMAGE_DATASETS`.
+
+    Returns the pytree of `data.images` (module docstring, "Readers") with the "drops" report
+    removed (logged).
+    """
+    name = config_data.get("name", "synthetic_images")
+    if name not in _IMAGE_READERS:
+        raise ValueError(f"config.data.name: expected one of {IMAGE_DATASETS}, got {name!r}")
+    module, function = _IMAGE_READERS[name]
+    data = getattr(importlib.import_module(module), function)(config_data, split)
+    drops = data.pop("drops", None)
+    if drops:
+        log.info("%s/%s image set: %s", name, split, drops)
+    return data

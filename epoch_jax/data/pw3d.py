@@ -37,9 +37,11 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from epoch_jax import fileio, skeleton
+from epoch_jax.data import images
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError, require_keys
 from epoch_jax.data.h36m import (
     DROP_BEHIND_CAMERA,
@@ -51,7 +53,6 @@ from epoch_jax.data.h36m import (
     chunk_camera,
     finite_frames,
     project_np,
-    resolve_split,
     subsample_step,
 )
 from epoch_jax.data.mpi_inf_3dhp import (
@@ -60,6 +61,7 @@ from epoch_jax.data.mpi_inf_3dhp import (
     nearest_axis,
     rotation_to_z_up,
 )
+from epoch_jax.data.splits import dataset_split
 
 log = logging.getLogger(__name__)
 
@@ -235,10 +237,6 @@ def image_size(root: Path | None, sequence: str, K: np.ndarray) -> np.ndarray:
     if root is not None:
         first = root / "imageFiles" / sequence / FIRST_IMAGE
         if first.is_file():
-            import cv2
-
-            from epoch_jax.data import images  # OpenCV only when there are images
-
             img = images.read_image(first, cv2.IMREAD_UNCHANGED)
             return np.array([img.shape[1], img.shape[0]], np.float64)
     portrait = K[1, 2] > K[0, 2]
@@ -281,7 +279,7 @@ def load(config_data, split: str) -> dict:
       (N,) int, `frame` (N,) int (image_{frame:05d}.jpg), `camera_index` (N,) int (always 0:
       one moving camera); and `drops`, the dropped samples by reason plus `total`, `kept`.
     """
-    split = resolve_split(config_data, split)
+    split = dataset_split(config_data, split)
     check_option("split", split, tuple(SPLIT_FOLDERS))
     nan_policy = config_data.get("nan_policy", "error")
     check_option("nan_policy", nan_policy, NAN_POLICIES)

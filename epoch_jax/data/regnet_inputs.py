@@ -89,9 +89,9 @@ def _estimates(fn, params, data_config, split: str, batch_size: int, progress: b
     """One split through the jitted RegNet `fn`, in fixed-size (padded) batches."""
     from tqdm.auto import tqdm
 
-    from epoch_jax.data import images
+    from epoch_jax.data import pipeline
 
-    data = images.make_image_data(data_config, split)
+    data = pipeline.make_image_data(data_config, split)
     n = len(data["y3d"])
     if n == 0:
         raise ValueError(f"the RegNet run's {split!r} split has no images")

@@ -1,6 +1,6 @@
 """Training RegNet: the `Task` of `python train.py --model=regnet`.
 
-Data (`data.images.make_image_data`): crops (N, S, S, 3) uint8 with their full-image 2D labels,
+Data (`data.pipeline.make_image_data`): crops (N, S, S, 3) uint8 with their full-image 2D labels,
 boxes, image sizes, 3D poses and cameras; the embedded synthetic set by default
 (`data.synthetic_images`), Human3.6M extracted frames or the MPI-INF-3DHP test images.
 
@@ -50,7 +50,7 @@ import numpy as np
 import optax
 
 from epoch_jax import camera, cycle, flows, imaging, losses, metrics, rle, skeleton
-from epoch_jax.data import images as image_data
+from epoch_jax.data import pipeline
 from epoch_jax.models import regnet, resnet
 from epoch_jax.training.flow_task import (  # noqa: F401 (NoFlowPriorWarning: re-exported)
     NoFlowPriorWarning,
@@ -140,13 +140,13 @@ class RegNetTask:
 
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
-        """(train, val) image sets (`data.images.make_image_data`)."""
-        train = image_data.make_image_data(config.data, "train")
+        """(train, val) image sets (`data.pipeline.make_image_data`)."""
+        train = pipeline.make_image_data(config.data, "train")
         _check_crops(train, int(config.data.crop_size), "train")
         val_split = config.data.get("val_split", "val")
         val = None
         if val_split:
-            val = image_data.make_image_data(config.data, val_split)
+            val = pipeline.make_image_data(config.data, val_split)
             _check_crops(val, int(config.data.crop_size), val_split)
         n = len(train["x2d"])
         epochs = int(config.train.steps) * int(config.train.batch_size) / n
