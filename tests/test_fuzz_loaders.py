@@ -28,8 +28,8 @@ import numpy as np
 import pytest
 
 from epoch_jax import fileio, flows
+from epoch_jax.data import bvh, images, mocap, mpi_inf_3dhp, pw3d
 from epoch_jax.data import h36m as h36m_loader
-from epoch_jax.data import images, mocap, mpi_inf_3dhp, pw3d
 from epoch_jax.data.errors import DatasetFormatError
 from epoch_jax.training import loop
 
@@ -70,7 +70,7 @@ def _bvh(d: Path):
 
     path = d / "walk.bvh"
     path.write_text(bvh_text([_frame(), _frame(left_knee=30.0), _frame(left_knee=60.0)]))
-    return path, lambda p: mocap.load_bvh(p, drop_tpose=False)
+    return path, lambda p: bvh.load_bvh(p, drop_tpose=False)
 
 
 def _h36m(kind: str):

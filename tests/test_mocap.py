@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from epoch_jax import skeleton
-from epoch_jax.data import mocap
+from epoch_jax.data import bvh, mocap
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -219,7 +219,7 @@ def test_bvh_forward_kinematics_units_axes_and_tpose(tmp_path):
     path = tmp_path / "fixture.bvh"
     frames = [_frame(arms_down=False), _frame(), _frame(left_knee=90.0), _frame(root=(20, 95, 0))]
     path.write_text(_bvh(frames))
-    poses, info = mocap.load_bvh(path, return_info=True)
+    poses, info = bvh.load_bvh(path, return_info=True)
     assert info["dropped"] == {"tpose": 1}  # the leading T-pose frame
     assert (info["units"], info["up_axis"]) == ("cm", "+Y")
     assert info["fps"] == pytest.approx(60.0)
@@ -235,7 +235,7 @@ def test_bvh_forward_kinematics_units_axes_and_tpose(tmp_path):
     np.testing.assert_allclose(normal / np.linalg.norm(normal), [0, -1, 0], atol=1e-6)
     assert p[6, 1] - p[5, 1] == pytest.approx(450.0, abs=1e-3)
     # The T-pose is kept on request; the lowest ankle sits 50 mm over the floor (no shift).
-    kept = mocap.load_bvh(path, drop_tpose=False)
+    kept = bvh.load_bvh(path, drop_tpose=False)
     assert kept.shape[0] == 4
     assert np.abs(kept[0, 11, 2] - kept[0, 12, 2]) < 1e-3  # arms horizontal in frame 0
     assert poses[:, [3, 6], 2].min() == pytest.approx(50.0, abs=1e-3)
@@ -245,23 +245,23 @@ def test_bvh_resampling_floor_and_explicit_units(tmp_path):
     path = tmp_path / "fixture.bvh"
     frames = [_frame(root=(x, 95, 0)) for x in range(7)]  # 1 cm per frame at 60 fps
     path.write_text(_bvh(frames))
-    sub = mocap.load_bvh(path, target_fps=20.0, centre_first_frame=False)
+    sub = bvh.load_bvh(path, target_fps=20.0, centre_first_frame=False)
     np.testing.assert_allclose(sub[:, 0, 0], [0.0, 30.0, 60.0], atol=1e-3)  # every 3rd
-    interp = mocap.load_bvh(path, target_fps=25.0, centre_first_frame=False)
+    interp = bvh.load_bvh(path, target_fps=25.0, centre_first_frame=False)
     np.testing.assert_allclose(interp[:, 0, 0], np.arange(0, 6.01, 60 / 25) * 10, atol=1e-3)
     np.testing.assert_allclose(
-        mocap.resample(np.arange(4.0)[:, None, None], 30, 20)[:, 0, 0], [0, 1.5, 3]
+        bvh.resample(np.arange(4.0)[:, None, None], 30, 20)[:, 0, 0], [0, 1.5, 3]
     )
     # Explicit units override the detection (inches here: 2.54x the cm result).
-    inch = mocap.load_bvh(path, units="inch", floor="keep", centre_first_frame=False)
-    cm = mocap.load_bvh(path, floor="keep", centre_first_frame=False)
+    inch = bvh.load_bvh(path, units="inch", floor="keep", centre_first_frame=False)
+    cm = bvh.load_bvh(path, floor="keep", centre_first_frame=False)
     np.testing.assert_allclose(inch, cm * 2.54, rtol=1e-5)
     # A hip-centred export (root at y = 0): the floor is moved so that the ankle is at 80 mm.
     path.write_text(_bvh([_frame(root=(0, 0, 0))] * 3))
-    poses, info = mocap.load_bvh(path, return_info=True)
+    poses, info = bvh.load_bvh(path, return_info=True)
     assert poses[:, [3, 6], 2].min() == pytest.approx(80.0, abs=1e-3)
     assert info["floor_shift_mm"] == pytest.approx(80.0 + 900.0, abs=1e-3)
-    assert mocap.load_bvh(path, floor="keep")[:, 3, 2].min() == pytest.approx(-900.0, abs=1e-3)
+    assert bvh.load_bvh(path, floor="keep")[:, 3, 2].min() == pytest.approx(-900.0, abs=1e-3)
 
 
 def test_bvh_rig_name_matching():
@@ -279,42 +279,42 @@ def test_bvh_rig_name_matching():
         "Head": (None, "head"),
     }
     for name, want in cases.items():
-        assert mocap._normalize_name(name) == want, name
+        assert bvh._normalize_name(name) == want, name
 
 
 def test_bvh_retargeted_names_unknown_joints_and_joint_map(tmp_path):
     path = tmp_path / "rig.bvh"
     names = {"LeftUpLeg": "CC_Base_L_Thigh", "LeftLeg": "CC_Base_L_Calf", "RightArm": "R_Upperarm"}
     path.write_text(_bvh([_frame()] * 2, names))
-    poses, info = mocap.load_bvh(path, return_info=True)
+    poses, info = bvh.load_bvh(path, return_info=True)
     assert info["joints"]["left_hip"] == "CC_Base_L_Thigh"
     assert info["joints"]["right_shoulder"] == "R_Upperarm"
     np.testing.assert_allclose(poses[0], _expected(False), atol=1e-3)
     path.write_text(_bvh([_frame()] * 2, {"LeftForeArm": "Gizmo7"}))
     with pytest.raises(DatasetFormatError, match=r"left_elbow.*Gizmo7") as err:
-        mocap.load_bvh(path)
+        bvh.load_bvh(path)
     assert err.value.path == str(path) and "left_elbow" in err.value.field
-    fixed = mocap.load_bvh(path, joint_map={"left_elbow": "Gizmo7"})
+    fixed = bvh.load_bvh(path, joint_map={"left_elbow": "Gizmo7"})
     np.testing.assert_allclose(fixed[0], _expected(False), atol=1e-3)
     with pytest.raises(DatasetFormatError, match="Nope"):
-        mocap.load_bvh(path, joint_map={"left_elbow": "Nope"})
+        bvh.load_bvh(path, joint_map={"left_elbow": "Nope"})
 
 
 def test_bvh_format_errors(tmp_path):
     path = tmp_path / "bad.bvh"
     path.write_text(_bvh([_frame()] * 2, n_frames=3))
     with pytest.raises(DatasetFormatError, match=r"'Frames: 3' but 2 lines"):
-        mocap.load_bvh(path)
+        bvh.load_bvh(path)
     text = _bvh([_frame()] * 2)
     path.write_text(text.replace("\n0 95 0 ", "\nnan 95 0 ", 1))
     with pytest.raises(DatasetFormatError, match="NaN/inf channel values, first in frame 0"):
-        mocap.load_bvh(path)
+        bvh.load_bvh(path)
     path.write_text(text.replace(f"{_frame()[0]:g} 95 0 ", "0 95 ", 1))
     with pytest.raises(DatasetFormatError, match="51 values per frame"):
-        mocap.load_bvh(path)
+        bvh.load_bvh(path)
     path.write_text(text.replace("MOTION", "MOTIONS").replace("MOTIONS", ""))
     with pytest.raises(DatasetFormatError, match="MOTION"):
-        mocap.load_bvh(path)
+        bvh.load_bvh(path)
     path.write_text(
         text.replace(
             "Zrotation Yrotation Xrotation\nJOINT LeftLeg",
@@ -323,9 +323,9 @@ def test_bvh_format_errors(tmp_path):
         )
     )
     with pytest.raises(DatasetFormatError, match="unknown channel"):
-        mocap.load_bvh(path)
+        bvh.load_bvh(path)
     with pytest.raises(DatasetNotFoundError, match="BVH"):
-        mocap.load_bvh(tmp_path / "missing.bvh")
+        bvh.load_bvh(tmp_path / "missing.bvh")
 
 
 # ----------------------------------------------------------------------------- real BVH files
@@ -338,7 +338,7 @@ def _forward(p):
 @pytest.mark.skipif(not (BVH_CMU.is_file() and BVH_ICLONE.is_file()), reason="no BVH files")
 @pytest.mark.parametrize("path, units, walk", [(BVH_CMU, "cmu", False), (BVH_ICLONE, "cm", True)])
 def test_real_bvh_files_are_plausible(path, units, walk):
-    poses, info = mocap.load_bvh(path, target_fps=20.0, return_info=True)
+    poses, info = bvh.load_bvh(path, target_fps=20.0, return_info=True)
     assert info["units"] == units and info["up_axis"] == "+Y"
     p = poses.astype(np.float64)
     bones = np.linalg.norm(p[:, skeleton.BONE_CHILDREN] - p[:, skeleton.BONE_PARENTS], axis=-1)
@@ -374,11 +374,11 @@ def test_real_bvh_files_are_plausible(path, units, walk):
 
 @pytest.mark.skipif(not BVH_CMU.is_file(), reason="no BVH files")
 def test_real_cmu_bvh_drops_its_tpose():
-    poses, info = mocap.load_bvh(BVH_CMU, return_info=True)
+    poses, info = bvh.load_bvh(BVH_CMU, return_info=True)
     assert info["dropped"] == {"tpose": 1} and poses.shape[0] == 2751
     assert "restored the CMU thorax bone (cgspeed BVH)" in info["notes"]
-    first = mocap.load_bvh(BVH_CMU, drop_tpose=False)[0]
-    assert mocap._is_tpose(first[None]).all()
+    first = bvh.load_bvh(BVH_CMU, drop_tpose=False)[0]
+    assert bvh._is_tpose(first[None]).all()
 
 
 @pytest.mark.skipif(
@@ -391,6 +391,6 @@ def test_real_bvh_reproduces_the_dev_data_conversion(path, name):
     """The dev npz was converted from these very files at 20 fps (dataset-formats.md §1.5)."""
     dev = mocap.load_npz(DEV_NPZ)
     want = dev.sequence(int(np.flatnonzero(dev.seq_name == name)[0]))
-    got = mocap.load_bvh(path, target_fps=20.0)
+    got = bvh.load_bvh(path, target_fps=20.0)
     assert got.shape == want.shape
     np.testing.assert_allclose(got, want, atol=0.5)
