@@ -26,7 +26,6 @@ from typing import Any
 import jax
 import ml_collections
 from absl import logging
-from jax._src import xla_bridge  # backends_are_initialized: no public equivalent in 0.10
 
 from epoch_jax.training import sharding
 
@@ -41,6 +40,11 @@ SLURM_VARS = (
 OMPI_URI_VAR = "OMPI_MCA_orte_hnp_uri"
 OMPI_SIZE_VAR = "OMPI_COMM_WORLD_SIZE"
 COORDINATOR_VAR = "JAX_COORDINATOR_ADDRESS"
+# What `jax.distributed.initialize` says when the process already started a backend (its first
+# check, before it touches anything; JAX 0.10's wording). JAX has no public "is a backend up?"
+# query, so `initialize` lets JAX refuse and recognises the refusal by this text; any other
+# error passes unchanged.
+_BACKEND_ALREADY_UP = "must be called before"
 
 
 def launcher(environ: Mapping[str, str] | None = None) -> str | None:
@@ -106,7 +110,12 @@ def initialize(config: ml_collections.ConfigDict | None) -> bool:
         return False
     if kwargs is None:
         return False
-    if xla_bridge.backends_are_initialized():
+    logging.info("jax.distributed.initialize(%s) (launcher: %s)", kwargs, launcher())
+    try:
+        jax.distributed.initialize(**kwargs)
+    except RuntimeError as err:
+        if _BACKEND_ALREADY_UP not in str(err):
+            raise
         source = launcher() or "config.parallel"
         raise RuntimeError(
             f"config.parallel.initialize={p.initialize!r} asks for multi-process JAX (from "
@@ -114,9 +123,7 @@ def initialize(config: ml_collections.ConfigDict | None) -> bool:
             "jax.distributed.initialize cannot run. Call "
             "epoch_jax.training.distributed.initialize(config) before any JAX operation, or "
             "pass --config.parallel.initialize=never to train in this process alone."
-        )
-    logging.info("jax.distributed.initialize(%s) (launcher: %s)", kwargs, launcher())
-    jax.distributed.initialize(**kwargs)
+        ) from err
     logging.info(
         "process %d of %d: %d local / %d global devices",
         jax.process_index(),
