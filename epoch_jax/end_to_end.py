@@ -17,10 +17,8 @@ Pipeline (`regnet_estimate` = `crop_images` + `regnet_from_crops`, then `estimat
    (`data.images.crop_image`: the geometry of `imaging.crop_matrix`, u_crop = k (u - left) with
    pixel centres at +0.5; bilinear with a zero border; the integer area pre-shrink when the
    box is more than `imaging.ANTIALIAS_FACTOR` (2) times the crop), as one jittable
-   linear map. It equals `crop_image` up to OpenCV's uint8 roundings (< 1 grey level;
-   measured on the synthetic images: mean 0.2, max 0.96 at shrink factors 2.3 to 21; plain
-   bilinear, without the pre-shrink, is off by a mean of 1.5 to 12 and a max of 37 to 93
-   grey levels there).
+   linear map. It equals `crop_image` up to OpenCV's uint8 roundings (< 1 grey level; the
+   pre-shrink is what keeps it there at large boxes: BENCHMARKS.md, "EPOCH end to end").
 2. RegNet in eval mode (BatchNorm running statistics) on the ImageNet-normalised crop and
    Psi's intrinsics (`camera.psi_intrinsics` from the true image size), decoded as in
    training (`models.regnet.decode`): y_hat, the Gamma camera, x_hat, sigma_hat.
