@@ -14,11 +14,14 @@ features:
 - No fc head: the output is the global-average-pooled feature, (B, 2048) for ResNet-50.
 
 Submodule names follow the torchvision keys (`conv1`, `bn1`, `layer2_0/conv2`,
-`layer2_0/downsample_conv`, ...) so the key mapping in `convert_torch` is a string rule.
+`layer2_0/downsample_conv`, ...) so the key mapping in `resnet_weights` is a string rule.
 
 Inputs are NHWC images normalised with the ImageNet mean and std (`IMAGENET_MEAN`,
-`IMAGENET_STD`). Parameters are float32; `dtype` sets the compute dtype (bfloat16 on
-accelerators, see `training.precision.compute_dtype`). BatchNorm statistics and the final
+`IMAGENET_STD`; `imagenet_input` turns uint8 crops into them). The normalisation lives here
+because the pretrained weights define it: it is the encoder's input contract, which training
+(`training.regnet_task`) and inference (`end_to_end`) both apply, while the data only makes
+uint8 crops. Parameters are float32; `dtype` sets the compute dtype (bfloat16 on
+accelerators, see `precision.compute_dtype`). BatchNorm statistics and the final
 pooling are in float32.
 """
 
@@ -36,7 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
-from epoch_jax.training import precision
+from epoch_jax import precision
+from epoch_jax.models import resnet_weights
 
 # He et al., "Deep Residual Learning for Image Recognition" (2016), Table 1, 50-layer column.
 RESNET50_STAGE_SIZES = (3, 4, 6, 3)
@@ -79,6 +83,11 @@ def normalize_images(images: jax.Array) -> jax.Array:
     mean = jnp.asarray(IMAGENET_MEAN, jnp.float32)
     std = jnp.asarray(IMAGENET_STD, jnp.float32)
     return (jnp.asarray(images, jnp.float32) - mean) / std
+
+
+def imagenet_input(images: jax.Array) -> jax.Array:
+    """(..., S, S, 3) uint8 RGB crops -> float32 ImageNet-normalised encoder input."""
+    return normalize_images(jnp.asarray(images, jnp.float32) / 255.0)
 
 
 class Bottleneck(nn.Module):
@@ -250,11 +259,8 @@ def init_resnet(
         # jit: op-by-op init dispatches (and compiles) every conv and BN separately.
         return model, dict(jax.jit(model.init)(key, dummy))
 
-    # Imported here: convert_torch builds on this module.
-    from epoch_jax.models import convert_torch
-
-    loaded = convert_torch.load_flax_params(path)
-    convert_torch.check_variables(loaded, variable_shapes(model), source=str(path))
+    loaded = resnet_weights.load_flax_params(path)
+    resnet_weights.check_variables(loaded, variable_shapes(model), source=str(path))
     variables = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), loaded)
     logging.info("ResNet encoder weights loaded from %s", path)
     return model, variables
