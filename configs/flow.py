@@ -28,9 +28,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # mocap data. Rendered data (synthetic, mocap) go through random cameras, four per pose,
     # not a fixed rig: LiftNet scores its lifts rotated to every azimuth, and through the four
     # Human3.6M cameras the CMU dev subjects (who keep their heading) are rarely seen from the
-    # side, so such a prior calls true side views implausible (2.6x the scaled NF loss of the
-    # frontal ones) and LiftNet learns to flatten the legs (PA-MPJPE 34.1 mm against 26.0 with
-    # this prior, BENCHMARKS.md). Datasets with their own 2D (h36m, ...) ignore the rig.
+    # side, so such a prior calls true side views implausible and LiftNet learns to flatten
+    # the legs (BENCHMARKS.md, "Why the prior's views matter"). Datasets with their own 2D
+    # (h36m, ...) ignore the rig.
     config.data = pipeline.default_data_config()
     config.data.name = "synthetic"
     config.data.rig = "random"
@@ -55,9 +55,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.flow.frame = "viewing"
 
     # Adam with decoupled weight decay, as the PyTorch reference (AdamW, weight decay 1e-5).
-    # Peak lr 1e-3 with a warmup and a cosine decay. ElePose trains its flow at 1e-4; on the
-    # CMU dev data (benchmarks/flow.py --train-cmu --steps 600) 1e-3 reached a val NLL of
-    # -53.2 nats against -39.5 for 1e-4, with no instability.
+    # Peak lr 1e-3 with a warmup and a cosine decay. ElePose trains its flow at 1e-4; 1e-3
+    # reaches a clearly better val NLL on the CMU dev data with no instability (BENCHMARKS.md,
+    # "Flow prior").
     config.optim = ml_collections.ConfigDict()
     config.optim.lr = 1e-3
     config.optim.warmup_steps = 500

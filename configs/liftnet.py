@@ -2,34 +2,36 @@
 
 `get_config(arg)`: `arg` picks a preset.
 - None (default): the fresh-machine run on the embedded synthetic poses (random cameras),
-  unsupervised, with a stand-in flow prior fitted first; ~3.5 minutes on an idle 2-core CPU.
-  Three settings differ from the paper's so that 2,000 steps give a useful model:
-  dim_l = 512 (a 1024-wide step is ~2.5x slower on a CPU), lr = 1e-3, and w_nf = 10.
-  Measured on the synthetic val split (PA-MPJPE; the flat lift at the true root depth scores
-  111 mm): the paper's w_nf = 1 made the lifts *worse* than flat within 600 steps (147 mm at
-  lr 1e-3, 129 mm after 500 steps at lr 2e-4): the cycle terms are then best reduced by
-  implausible poses that the weak stand-in prior does not rule out; w_nf = 10 gave 93 mm at
-  600 steps (dim_l 256) and this preset 43.4 mm at 2,000 steps (N-MPJPE 52.4, MPJPE 59.2)
-  with the small 4 x 128 stand-in of earlier sessions, 40.2 mm with today's (below).
-- "paper": the paper's training (Sec. 4): dim_l 1024, AdamW lr 2e-4, weight decay 1e-5,
-  batch 256, the supplementary's weights (w_nf = 1), 100 epochs of the Human3.6M training
-  set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the flow prior of a
-  flow run (`flow.workdir`, default workdirs/flow: first `python train.py --model=flow
-  --workdir=workdirs/flow --config.data.name=h36m --config.data.path=<the same folder>`;
-  the flow config's default data are the synthetic poses).
+  unsupervised, with a stand-in flow prior fitted first; a few minutes on a 2-core CPU. Three
+  settings differ from the paper's so that 2,000 steps give a useful model: dim_l = 512 (a
+  1024-wide step is ~2.5x slower on a CPU; the paper gives no width), lr = 1e-3 and w_nf = 10
+  (with the supplementary's w_nf = 1 the cycle terms are best reduced by implausible poses
+  that a weak prior does not rule out). BENCHMARKS.md ("LiftNet on the embedded synthetic
+  data", "Which departures from the paper matter") has the measurements behind them.
+- "paper": the paper's formulation and training (Sec. 3-4; the supplementary's weights):
+  dim_l 1024, AdamW lr 2e-4, weight decay 1e-5, batch 256, w_nf = 1, 100 epochs of the
+  Human3.6M training set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the
+  raw [R|t], f, c, s camera input with an image-plane prior, the root depth from the network
+  and re-estimated by the second lift, L2D in pixels, eq. 3's limbs loss, Human3.6M's bone
+  ratios, and the flow prior of a flow run (`flow.workdir`, default workdirs/flow: first
+  `python train.py --model=flow --workdir=workdirs/flow --config.data.name=h36m
+  --config.data.path=<the same folder> --config.flow.frame=image`).
 - "mocap": the mocap npz at `--config.data.path` rendered through the four Human3.6M cameras
   (the placement protocol of `data/render.py`), its train / val splits; a full-size stand-in
   prior (below); otherwise the default's settings.
 - "release": the model bundled in epoch_jax/pretrained/ (MODEL_CARD.md): the CMU dev mocap,
   every subject, through cameras as people have them, half through the COCO-detector route,
   detector-like 2D noise, 8,000 steps.
+- "pred": LiftNet on RegNet's estimates (the paper's "Pred" rows).
 - "tiny": a seconds-long smoke run (tests).
 
 Every preset but "paper" uses the invariant camera input (`model.camera_input`) and a prior
-in the viewing frame (`flow.frame`); "paper" keeps the raw [R|t] and an image-plane prior.
+in the viewing frame (`flow.frame`).
 
 Ablations are overrides: `--config.camera_model=weak` (the W row), `--config.loss.w_nf=0`
-(and every other `loss.w_*`), and the supervised baseline `--config.supervision=full`.
+(and every other `loss.w_*`), the supervised baseline `--config.supervision=full`, and each
+paper formulation (`model.scale`, `model.second_lift_root`, `loss.l2d_unit`, `loss.limbs`,
+`model.camera_input`, `loss.bone_prior`, `data.camera_noise`; benchmarks/paper_departures.py).
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ _CMU_BONE_MM = 264.0
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.seed = 0
-    config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (training/precision.py)
+    config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (epoch_jax/precision.py)
     config.camera_model = "full"  # "full" perspective or "weak" (the ablation's W row)
     config.supervision = "none"  # "none" (the method) or "full" (the supervised baseline)
 
@@ -121,10 +123,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # ------------------------------------------------------------------ flow prior
     config.flow = ml_collections.ConfigDict()
     config.flow.workdir = ""  # a `train.py --model=flow` run; '' = the quick stand-in below
-    # The stand-in has the flow config's size (8 steps of width 512). On the synthetic val
-    # split (2,000 LiftNet steps, one run each) 1,000 steps of it gave 40.2 mm PA-MPJPE for
-    # ~1 minute of fitting, 3,000 steps 39.7 for ~3.5, and the small 4 x 128 stand-in of
-    # 400 steps that it replaces 43.0 (BENCHMARKS.md).
+    # The stand-in has the flow config's size (8 steps of width 512); 1,000 steps of fitting
+    # are nearly as good as 3,000 on the synthetic data (BENCHMARKS.md).
     config.flow.quick_steps = 1000  # 0: no stand-in (then L_NF needs a workdir or w_nf = 0)
     config.flow.quick_num_steps = flows.DEFAULT_NUM_STEPS
     config.flow.quick_hidden = flows.DEFAULT_HIDDEN
@@ -167,6 +167,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.optim.lr = 2e-4
         config.model.bone_length_mm = liftnet.DEFAULT_BONE_LENGTH_MM
         config.model.camera_input = "paper"  # the raw [R|t], f, c, s of the paper
+        config.model.scale = "free"  # Sec. 3.2: the network outputs every depth
+        config.model.second_lift_root = "estimate"  # Algorithm 1, step 4
+        config.loss.l2d_unit = "px"  # ||x - x~||_1 on pixels
+        config.loss.limbs = "paper"  # eq. 3 as written
         config.flow.frame = "image"
         config.loss.bone_prior = "h36m"
         config.flow.workdir = "workdirs/flow"
@@ -183,10 +187,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     elif arg == "mocap":
         config.data.name = "mocap"
         config.model.bone_length_mm = _CMU_BONE_MM
-        # Without a flow run the stand-in trains as long as a flow run (3,000 steps, ~4 minutes
-        # on 2 cores) on random-camera views of the training split: on the CMU dev val split
-        # 28.3 mm PA-MPJPE against 39.3 for a small 4 x 128, 400-step stand-in fitted on the
-        # rig's 2D (2,000 LiftNet steps, BENCHMARKS.md).
+        # Without a flow run the stand-in trains as long as a flow run (3,000 steps) on
+        # random-camera views of the training split (BENCHMARKS.md, "LiftNet accuracy").
         config.flow.quick_steps = 3000
     elif arg == "release":
         # The model bundled in epoch_jax/pretrained/ (its MODEL_CARD.md has the command): the

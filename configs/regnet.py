@@ -39,11 +39,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.model = "regnet"
     config.seed = 0
-    config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (training/precision.py)
+    config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (epoch_jax/precision.py)
 
     # ------------------------------------------------------------------ data
     config.data = ml_collections.ConfigDict()
-    config.data.name = "synthetic_images"  # images.IMAGE_DATASETS
+    config.data.name = "synthetic_images"  # data.pipeline.IMAGE_DATASETS
     config.data.val_split = "val"
     config.data.seed = 0
     config.data.crop_size = 64  # S: the square crop fed to the encoder (paper: 224)

@@ -48,6 +48,13 @@ def test_config_fields():
         "w_2d": 10.0, "w_3d": 1.0, "w_nf": 1.0, "w_bone": 10.0, "w_limbs": 0.1, "w_def": 1.0
     }  # fmt: skip
     assert paper.data.name == "h36m" and paper.flow.workdir and paper.loss.bone_prior == "h36m"
+    # The paper's formulations (issue 20; BENCHMARKS.md, "Which departures from the paper
+    # matter"), and the defaults that depart from them.
+    formulation = ("model.camera_input", "model.scale", "model.second_lift_root",
+                   "loss.l2d_unit", "loss.limbs", "flow.frame")  # fmt: skip
+    pick = lambda c: tuple(c[f.split(".")[0]][f.split(".")[1]] for f in formulation)
+    assert pick(paper) == ("paper", "free", "estimate", "px", "paper", "image")
+    assert pick(config) == ("invariant", "bone", "first", "pose", "unit", "viewing")
     mocap = get_config("mocap")
     assert mocap.data.name == "mocap"
     # A full-size stand-in prior on random-camera views (the flow config's size).
