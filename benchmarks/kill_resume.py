@@ -10,7 +10,7 @@ Every trial trains the flow prior (`train.py --model=flow`, the `tiny` preset of
 `configs/flow.py` on a small synthetic set, `CAMPAIGN_OVERRIDES`) in a subprocess, breaks it,
 reruns the same command, and compares the result with one uninterrupted run bit for bit:
 the metrics.jsonl records (minus their timing fields), the checksums of every retained
-checkpoint, every array of the final checkpoint (restored by `training.checkpoints`), the
+checkpoint, every array of the final checkpoint (restored by `run_files`), the
 frozen prior `flow_prior.npz` and its summary. "Nothing lost" means all of them are equal and
 no temporary checkpoint directory is left behind.
 
@@ -164,7 +164,8 @@ def install_fault(spec: str | None = None) -> None:
 
     from orbax.checkpoint._src.path import async_path, atomicity
 
-    from epoch_jax.training import checkpoints, metrics_log, registry
+    from epoch_jax import run_files
+    from epoch_jax.training import metrics_log, registry
 
     def is_step_tmp(path) -> bool:
         return str(getattr(path, "name", path)).startswith(f"{step}{TMP_MARK}")
@@ -189,14 +190,14 @@ def install_fault(spec: str | None = None) -> None:
 
         metrics_log.MetricsWriter.truncate_after = patched_truncate
     elif place == "before_save":
-        save = checkpoints.Checkpointer.save
+        save = run_files.Checkpointer.save
 
         def patched_save(self, at, state, **kwargs):
             if at == step:
                 die(f"Checkpointer.save({at}) called")
             return save(self, at, state, **kwargs)
 
-        checkpoints.Checkpointer.save = patched_save
+        run_files.Checkpointer.save = patched_save
     elif place in ("in_eval", "in_finalize"):
         get_task = registry.get_task
 
@@ -408,7 +409,8 @@ def abstract_state(config_path: str | os.PathLike):
 def _abstract_state(config_path: str):
     import jax
 
-    from epoch_jax.training import checkpoints, flow_task
+    from epoch_jax import run_files
+    from epoch_jax.training import flow_task
 
     spec = importlib.util.spec_from_file_location("campaign_config", config_path)
     module = importlib.util.module_from_spec(spec)
@@ -417,7 +419,7 @@ def _abstract_state(config_path: str):
     task = flow_task.FlowTask()
     train, _ = task.load_data(config)
     init_key, _ = jax.random.split(jax.random.key(config.seed))
-    return checkpoints.abstract_like(task.init_state(config, init_key, train))
+    return run_files.abstract_like(task.init_state(config, init_key, train))
 
 
 def compare_runs(reference: Path, workdir: Path, config_path: str | os.PathLike) -> list[str]:
@@ -426,13 +428,13 @@ def compare_runs(reference: Path, workdir: Path, config_path: str | os.PathLike)
     Compares the metrics records without `TIMING_KEYS`, the retained checkpoint steps (extra
     steps older than the reference's are allowed, see the code) and their checksums, every
     array of the final checkpoint (both restored and verified by
-    `training.checkpoints.Checkpointer` onto the flow state of `config_path`),
+    `run_files.Checkpointer` onto the flow state of `config_path`),
     `flow_prior.npz` / `flow_prior.json` / `config.json`, and that no temporary step directory
     is left."""
     import jax
     import numpy as np
 
-    from epoch_jax.training import checkpoints
+    from epoch_jax import run_files
 
     reference, workdir = Path(reference), Path(workdir)
     diffs = []
@@ -471,7 +473,7 @@ def compare_runs(reference: Path, workdir: Path, config_path: str | os.PathLike)
         try:
             restored = []
             for run in (reference, workdir):
-                with checkpoints.Checkpointer(run / "checkpoints") as ckpt:
+                with run_files.Checkpointer(run / "checkpoints") as ckpt:
                     restored.append(ckpt.restore(target, step=last).state)
         except Exception as err:  # reported as a difference, not a crash of the campaign
             diffs.append(f"checkpoint {last} does not restore: {type(err).__name__}: {err}")

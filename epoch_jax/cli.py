@@ -163,9 +163,9 @@ def classify(err: BaseException) -> int | None:
         return EXIT_USER
     if _is(err, "epoch_jax.training.loop", "NonFiniteLossError"):
         return EXIT_RUNTIME
-    if _is(err, "epoch_jax.training.checkpoints", "CheckpointWriteError"):
+    if _is(err, "epoch_jax.run_files", "CheckpointWriteError"):
         return EXIT_RUNTIME
-    if _is(err, "epoch_jax.training.checkpoints", "CheckpointError"):
+    if _is(err, "epoch_jax.run_files", "CheckpointError"):
         return EXIT_USER
     if isinstance(err, FileNotFoundError | NotADirectoryError | IsADirectoryError):
         return EXIT_USER  # DatasetNotFoundError is a FileNotFoundError

@@ -56,7 +56,7 @@ from epoch_jax import camera, cli, end_to_end, in_the_wild, inference, keypoints
 from epoch_jax.camera import Camera
 from epoch_jax.data import images as image_data
 from epoch_jax.data.errors import DatasetFormatError
-from epoch_jax.training.checkpoints import CheckpointError
+from epoch_jax.run_files import CheckpointError
 
 DEFAULT_REGNET_WORKDIR = end_to_end.DEFAULT_REGNET_WORKDIR
 DEFAULT_LIFTNET_WORKDIR = end_to_end.DEFAULT_LIFTNET_WORKDIR

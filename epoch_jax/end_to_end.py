@@ -48,6 +48,7 @@ from epoch_jax import camera, inference
 from epoch_jax.camera import Camera
 from epoch_jax.data import images as image_data
 from epoch_jax.models import regnet
+from epoch_jax.run_files import CHECKPOINT_DIR, restore_run
 
 # Exact float32 sums for the crop's weight matrices: on GPU the default precision of a
 # float32 matmul is TF32 (a 10-bit mantissa: ~5e-4 relative, ~0.1 grey level on 0..255).
@@ -58,7 +59,7 @@ DEFAULT_REGNET_WORKDIR = "workdirs/regnet"
 DEFAULT_LIFTNET_WORKDIR = "workdirs/liftnet"
 # The `RegNet` attributes a run's config fixes (`config.encoder`).
 MODEL_FIELDS = ("stage_sizes", "width")
-# The inference settings a run's config fixes (`training.regnet_task.Settings`).
+# The inference settings a run's config fixes (`models.regnet.run_settings`).
 SETTINGS_FIELDS = ("crop_size", "mu_h", "depth_ref_mm", "attention")
 
 
@@ -134,24 +135,22 @@ class EpochParams(NamedTuple):
 
 def _run_settings(config: ml_collections.ConfigDict) -> tuple[dict, dict]:
     """(model_config, settings) from a RegNet run's resolved config."""
-    from epoch_jax.training.regnet_task import Settings
-
     try:
         enc = config.encoder
         model_config = {k: enc[k] for k in MODEL_FIELDS}
-        s = Settings.from_config(config)
+        run = regnet.run_settings(config)
     except (AttributeError, KeyError, TypeError) as err:
         raise ValueError(f"run config: not a RegNet config (missing {err})") from None
-    settings = {k: getattr(s, k) for k in SETTINGS_FIELDS}
+    settings = {k: run[k] for k in SETTINGS_FIELDS}
     return model_config, settings
 
 
 def load_regnet(workdir: str | os.PathLike, step: int | None = None):
     """The parameters of a RegNet training run (`python train.py --model=regnet`).
 
-    The checkpoint is restored through `training.checkpoints.Checkpointer.restore_untyped`
-    (as `inference.load_liftnet`): no target is needed (the optimizer and the flow prior are
-    read but not used), the checksums are verified, and with `step=None` a corrupt newest
+    The checkpoint is restored through `run_files.restore_run` (as `inference.load_liftnet`):
+    no target is needed (the optimizer and the flow prior are read but not used), the
+    checksums are verified, and with `step=None` a corrupt newest
     checkpoint is reported (`CorruptCheckpointWarning`) and the previous one used; the run's
     directory is not modified.
 
@@ -163,10 +162,8 @@ def load_regnet(workdir: str | os.PathLike, step: int | None = None):
     Raises:
       FileNotFoundError: no config.json, no checkpoint (or not `step`).
       ValueError: the run is not a RegNet run, or its parameters do not fit its config.
-      training.checkpoints.CheckpointError: no checkpoint could be restored.
+      run_files.CheckpointError: no checkpoint could be restored.
     """
-    from epoch_jax.training.checkpoints import CHECKPOINT_DIR, restore_run
-
     workdir = Path(workdir)
     run, restored = restore_run(workdir, "regnet", step)
     model_config, settings = _run_settings(ml_collections.ConfigDict(run.get("config", {})))

@@ -64,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from epoch_jax import fileio, normalization, skeleton
+from epoch_jax import fileio, normalization, padded_batches, skeleton
 
 Params = dict[str, Any]
 
@@ -452,22 +452,15 @@ _log_prob_jit = jax.jit(log_prob)
 def batched_log_prob(params: Params, x, batch_size: int = 4096) -> np.ndarray:
     """log p of a large (N, D) host array in jitted chunks: (N,) numpy.
 
-    The last chunk is padded to `batch_size` (with copies of the first input), so one
-    compilation serves every chunk.
+    The last chunk is padded to `batch_size` (`padded_batches`), so one compilation serves
+    every chunk.
     """
     x = np.asarray(x)
     n = x.shape[0]
     if n == 0:
         return np.zeros((0,), np.float32)
     batch_size = max(1, min(int(batch_size), n))
-    out = []
-    for i in range(0, n, batch_size):
-        chunk = x[i : i + batch_size]
-        m = chunk.shape[0]
-        if m < batch_size:
-            chunk = np.concatenate([chunk, np.repeat(x[:1], batch_size - m, axis=0)])
-        out.append(np.asarray(_log_prob_jit(params, chunk))[:m])
-    return np.concatenate(out)
+    return padded_batches.map_batches(lambda chunk: _log_prob_jit(params, chunk), x, batch_size)
 
 
 def nf_nll_range(

@@ -34,7 +34,7 @@ from epoch_jax.camera import Camera
 from epoch_jax.cli import UserError
 from epoch_jax.data import keypoint_files
 from epoch_jax.data.keypoint_files import Person
-from epoch_jax.training.checkpoints import CheckpointError
+from epoch_jax.run_files import CheckpointError
 
 # Poses per compiled batch: the conversion and the lift are padded to it (one compile each).
 BATCH = 128

@@ -24,6 +24,7 @@ import numpy as np
 from epoch_jax import camera, pretrained
 from epoch_jax.camera import Camera
 from epoch_jax.models import liftnet
+from epoch_jax.run_files import restore_run
 
 # The LiftNet attributes a run's config fixes (besides the compute dtype).
 MODEL_FIELDS = (
@@ -150,7 +151,7 @@ def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = No
       (for the bundled model, "workdir" is its folder and "training" says how it was made).
     Raises:
       FileNotFoundError: no config.json or no checkpoint.
-      training.checkpoints.CheckpointError: no checkpoint of the run can be restored (a
+      run_files.CheckpointError: no checkpoint of the run can be restored (a
         corrupt newer one is reported with a `CorruptCheckpointWarning` and the previous one
         used; the run's directory is not modified).
       ValueError: the run is not a LiftNet run, or its parameters do not fit its config.
@@ -159,8 +160,6 @@ def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = No
         if step is not None:
             raise ValueError("step: the bundled model has one set of weights (pass workdir)")
         return _bundled()
-    from epoch_jax.training.checkpoints import restore_run
-
     workdir = Path(workdir)
     # Target-less (the optimizer and the flow prior, whose structure depends on the run, are
     # read but not needed), checksum-verified, falling back from a corrupt newest step.

@@ -22,10 +22,10 @@ import numpy as np
 import pytest
 from absl import flags
 
-from epoch_jax import camera, metrics, normalization
+from epoch_jax import camera, metrics, normalization, run_files
 from epoch_jax.camera import Camera
 from epoch_jax.data import batching, errors, mocap, pipeline, render
-from epoch_jax.training import checkpoints, loop, registry
+from epoch_jax.training import loop, registry
 
 REPO = Path(__file__).resolve().parents[1]
 # ml_collections loads config files with the deprecated importlib load_module (not ours).
@@ -844,7 +844,7 @@ def test_train_unknown_dataset_name_fails_before_training(tmp_path):
 
 
 def test_train_refuses_the_workdir_of_another_model(tmp_path):
-    loop.write_run_config(tmp_path, "liftnet", _flow_config())
+    run_files.write_run_config(tmp_path, "liftnet", _flow_config())
     before = (tmp_path / "config.json").read_text()
     with pytest.raises(
         ValueError, match=r"holds a run of model 'liftnet'.*not 'flow'.*another --workdir"
@@ -857,10 +857,10 @@ def test_train_refuses_checkpoints_that_do_not_fit_the_model(tmp_path):
     # config.json deleted, checkpoints of another model (or of another flow width) remain:
     # restoring must fail with the directory and the way out, and move nothing aside.
     other = {"params": {"w": jnp.zeros((5, 5))}, "step": jnp.asarray(3)}
-    with checkpoints.Checkpointer(tmp_path / "checkpoints") as ckpt:
+    with run_files.Checkpointer(tmp_path / "checkpoints") as ckpt:
         ckpt.save(3, other, metadata={"model": "linear"})
     with pytest.raises(
-        checkpoints.CheckpointError, match=r"none of the checkpoints \[3\] .*train in a new workdir"
+        run_files.CheckpointError, match=r"none of the checkpoints \[3\] .*train in a new workdir"
     ):
         loop.fit(registry.get_task("flow"), _flow_config(), tmp_path)
     assert (tmp_path / "checkpoints" / "3").is_dir()
@@ -891,7 +891,7 @@ def test_nan_guard_on_the_flow_names_step_terms_and_resume(tmp_path):
         "last good checkpoint is step 1" in message
         and "rerunning the same command resumes" in message
     )
-    with checkpoints.Checkpointer(tmp_path / "checkpoints") as ckpt:
+    with run_files.Checkpointer(tmp_path / "checkpoints") as ckpt:
         assert ckpt.all_steps() == [1]
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in records] == [1]
@@ -950,10 +950,10 @@ def _liftnet_run(workdir: Path, steps=(10, 20)) -> list:
             scale_correction=0.0, camera_input="invariant", max_depth_offset=8.0,
         )
     )  # fmt: skip
-    loop.write_run_config(workdir, "liftnet", config)
+    run_files.write_run_config(workdir, "liftnet", config)
     model = liftnet.LiftNet(dim_l=8, num_blocks=1, bone_length_mm=250.0)
     saved = []
-    with checkpoints.Checkpointer(workdir / "checkpoints") as ckpt:
+    with run_files.Checkpointer(workdir / "checkpoints") as ckpt:
         for i, step in enumerate(steps):
             params = liftnet.init(model, jax.random.key(i))["params"]
             ckpt.save(
@@ -969,7 +969,7 @@ def test_load_liftnet_missing_and_foreign_workdirs(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"config\.json: no run config"):
         inference.load_liftnet(tmp_path / "nowhere")
     (tmp_path / "flow").mkdir()
-    loop.write_run_config(tmp_path / "flow", "flow", _flow_config())
+    run_files.write_run_config(tmp_path / "flow", "flow", _flow_config())
     with pytest.raises(ValueError, match=r"holds a run of model 'flow', not 'liftnet'"):
         inference.load_liftnet(tmp_path / "flow")
 
@@ -982,7 +982,7 @@ def test_load_liftnet_falls_back_from_a_corrupt_newest_checkpoint(tmp_path):
     forged = json.loads(meta.read_text())
     forged["checksums"][0] ^= 1  # loads fine, holds something else than what was saved
     meta.write_text(json.dumps(forged))
-    with pytest.warns(checkpoints.CorruptCheckpointWarning, match=r"step 20"):
+    with pytest.warns(run_files.CorruptCheckpointWarning, match=r"step 20"):
         params, info = inference.load_liftnet(tmp_path)
     assert info["step"] == 10
     assert (tmp_path / "checkpoints" / "20").is_dir()  # a reader leaves the run's files alone

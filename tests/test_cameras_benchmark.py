@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from epoch_jax import run_files
 from epoch_jax.data import mocap, pipeline, render, synthetic
-from epoch_jax.training import checkpoints, loop
 from epoch_jax.training.liftnet_task import LiftNetTask
 
 REPO = Path(__file__).resolve().parents[1]
@@ -51,8 +51,8 @@ def run(tmp_path_factory):
     config = _load(REPO / "configs" / "liftnet.py", "liftnet_config").get_config("tiny")
     state = LiftNetTask().make_state(config, jax.random.key(0), None, None)
     workdir = tmp_path_factory.mktemp("cam_bench_run")
-    loop.write_run_config(workdir, "liftnet", config)
-    with checkpoints.Checkpointer(workdir / checkpoints.CHECKPOINT_DIR) as ckpt:
+    run_files.write_run_config(workdir, "liftnet", config)
+    with run_files.Checkpointer(workdir / run_files.CHECKPOINT_DIR) as ckpt:
         ckpt.save(1, jax.tree.map(jnp.asarray, state), metadata={"model": "liftnet", "step": 1})
     return workdir
 

@@ -10,7 +10,7 @@ import numpy as np
 import optax
 import pytest
 
-from epoch_jax.training import checkpoints
+from epoch_jax import run_files
 from epoch_jax.training.state import TrainState
 
 
@@ -50,12 +50,12 @@ def _assert_bitwise(a, b) -> None:
 
 def test_one_step_save_restore_next_step_is_bitwise(tmp_path):
     s1 = _step(_state(), _X)
-    with checkpoints.Checkpointer(tmp_path / "ckpt") as ckpt:
+    with run_files.Checkpointer(tmp_path / "ckpt") as ckpt:
         ckpt.save(1, s1, metadata={"note": "one"})
     # A new manager (a new process would do the same) restores onto a freshly built state.
-    with checkpoints.Checkpointer(tmp_path / "ckpt") as ckpt:
+    with run_files.Checkpointer(tmp_path / "ckpt") as ckpt:
         assert ckpt.latest_step() == 1
-        restored = ckpt.restore(checkpoints.abstract_like(_state(seed=1)))
+        restored = ckpt.restore(run_files.abstract_like(_state(seed=1)))
     assert restored.step == 1 and restored.metadata == {"note": "one"}
     assert isinstance(restored.state, TrainState) and restored.state.tx is not None
     _assert_bitwise(restored.state, s1)
@@ -64,7 +64,7 @@ def test_one_step_save_restore_next_step_is_bitwise(tmp_path):
 
 def test_keeps_the_last_n_and_steps_must_increase(tmp_path):
     state = _state()
-    with checkpoints.Checkpointer(tmp_path, max_to_keep=2) as ckpt:
+    with run_files.Checkpointer(tmp_path, max_to_keep=2) as ckpt:
         for step in (1, 2, 3):
             state = _step(state, _X)
             ckpt.save(step, state)
@@ -81,7 +81,7 @@ def saved(tmp_path_factory) -> tuple[Path, list[TrainState]]:
     """Checkpoints of steps 1, 2, 3 (saved once; tests work on copies)."""
     directory = tmp_path_factory.mktemp("saved") / "checkpoints"
     states, state = [], _state()
-    with checkpoints.Checkpointer(directory) as ckpt:
+    with run_files.Checkpointer(directory) as ckpt:
         for step in (1, 2, 3):
             state = _step(state, _X)
             ckpt.save(step, state)
@@ -120,9 +120,9 @@ def _forge_checksums(step_dir: Path) -> None:
 def test_corrupt_latest_falls_back_to_previous(saved, tmp_path, corrupt):
     directory, states = _copy_of(saved, tmp_path)
     corrupt(directory / "3")
-    with checkpoints.Checkpointer(directory) as ckpt:
+    with run_files.Checkpointer(directory) as ckpt:
         with pytest.warns(
-            checkpoints.CorruptCheckpointWarning, match=r"step 3 \(.*checkpoints/3\).*Using step 2"
+            run_files.CorruptCheckpointWarning, match=r"step 3 \(.*checkpoints/3\).*Using step 2"
         ):
             restored = ckpt.restore(_state())
         assert restored.step == 2
@@ -137,7 +137,7 @@ def test_corrupt_latest_falls_back_to_previous(saved, tmp_path, corrupt):
 
 def test_untyped_restore_reads_the_saved_values(saved, tmp_path):
     directory, states = _copy_of(saved, tmp_path)
-    with checkpoints.Checkpointer(directory) as ckpt:
+    with run_files.Checkpointer(directory) as ckpt:
         restored = ckpt.restore_untyped()
     assert restored.step == 3 and isinstance(restored.state, dict)
     for name in ("w", "b"):
@@ -152,9 +152,9 @@ def test_untyped_restore_reads_the_saved_values(saved, tmp_path):
 def test_untyped_restore_falls_back_and_can_leave_the_files(saved, tmp_path, corrupt):
     directory, states = _copy_of(saved, tmp_path)
     corrupt(directory / "3")
-    with checkpoints.Checkpointer(directory) as ckpt:
+    with run_files.Checkpointer(directory) as ckpt:
         with pytest.warns(
-            checkpoints.CorruptCheckpointWarning, match=r"Using step 2.*left the bad one"
+            run_files.CorruptCheckpointWarning, match=r"Using step 2.*left the bad one"
         ):
             restored = ckpt.restore_untyped(move_aside=False)
         assert restored.step == 2 and ckpt.all_steps() == [1, 2, 3]
@@ -170,12 +170,12 @@ def test_multi_process_fallback_waits_for_the_move_before_relisting(saved, tmp_p
     _forge_checksums(directory / "3")
     events = []
     monkeypatch.setattr(
-        checkpoints,
+        run_files,
         "_sync_processes",
         lambda name: events.append(("barrier", (directory / "3").exists())),
     )
-    with checkpoints.Checkpointer(directory) as ckpt:
-        with pytest.warns(checkpoints.CorruptCheckpointWarning):
+    with run_files.Checkpointer(directory) as ckpt:
+        with pytest.warns(run_files.CorruptCheckpointWarning):
             assert ckpt.restore(_state()).step == 2
     assert events == [("barrier", False)]  # one barrier, after the move
 
@@ -183,11 +183,11 @@ def test_multi_process_fallback_waits_for_the_move_before_relisting(saved, tmp_p
 def test_no_restorable_checkpoint_raises_and_moves_nothing(saved, tmp_path):
     directory, _ = _copy_of(saved, tmp_path)
     other = {"params": {"w": jnp.zeros((5, 5))}}  # another model's state: nothing fits
-    with checkpoints.Checkpointer(directory) as ckpt:
-        with pytest.raises(checkpoints.CheckpointError, match=r"none of the checkpoints"):
+    with run_files.Checkpointer(directory) as ckpt:
+        with pytest.raises(run_files.CheckpointError, match=r"none of the checkpoints"):
             ckpt.restore(other)
         assert ckpt.all_steps() == [1, 2, 3]
-    with checkpoints.Checkpointer(tmp_path / "empty") as ckpt:
+    with run_files.Checkpointer(tmp_path / "empty") as ckpt:
         with pytest.raises(FileNotFoundError, match="no checkpoint"):
             ckpt.restore(other)
 
@@ -198,9 +198,9 @@ def test_checksums_see_every_bit():
     flipped.view(np.uint32)[4] ^= np.uint32(1 << 31)  # the sign bit of 4.0
     swapped = x[[1, 0, 2, 3, 4, 5]]
     half = jnp.ones(3, jnp.bfloat16)
-    sums = checkpoints.state_checksums(
+    sums = run_files.state_checksums(
         [x, flipped, swapped, half, half.at[1].set(0), jnp.ones(3, bool), jnp.zeros(3, bool)]
     )
     assert sums[0] not in (sums[1], sums[2])
     assert sums[3] != sums[4] and sums[5] != sums[6]
-    assert checkpoints.state_checksums(jnp.asarray(x)) == [sums[0]]
+    assert run_files.state_checksums(jnp.asarray(x)) == [sums[0]]

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from absl import flags
 
-from epoch_jax import cli, evaluation, flows
+from epoch_jax import cli, evaluation, flows, run_files
 from epoch_jax.data import mocap
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
-from epoch_jax.training import checkpoints, loop
+from epoch_jax.training import loop
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,8 +43,8 @@ CASES = [
     ("dataset format", lambda: _raise(DatasetFormatError("a.npz", "poses", "bad")), 2),
     ("dataset missing", lambda: _raise(DatasetNotFoundError("x", "/none", "a", "b")), 2),
     ("missing file", lambda: open("/nonexistent/file.txt"), cli.EXIT_USER),
-    ("no restorable checkpoint", lambda: _raise(checkpoints.CheckpointError("none")), 2),
-    ("disk full", lambda: _raise(checkpoints.CheckpointWriteError("EFBIG")), cli.EXIT_RUNTIME),
+    ("no restorable checkpoint", lambda: _raise(run_files.CheckpointError("none")), 2),
+    ("disk full", lambda: _raise(run_files.CheckpointWriteError("EFBIG")), cli.EXIT_RUNTIME),
     ("non-finite loss", lambda: _raise(loop.NonFiniteLossError("loss=nan")), cli.EXIT_RUNTIME),
     ("ENOSPC", lambda: _raise(OSError(errno.ENOSPC, "No space left")), cli.EXIT_RUNTIME),
     # A ValueError of epoch_jax's own checks (a bad config value) vs one from inside numpy (a

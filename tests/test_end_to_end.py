@@ -1,7 +1,7 @@
 """epoch_jax/end_to_end.py: full-image EPOCH inference (RegNet -> full-image camera -> LiftNet).
 
 The runs are tiny and untrained: `make_runs` writes them as `training.loop.fit` does
-(`config.json` through `loop.write_run_config`, the task's own `make_state`, device arrays,
+(`config.json` through `run_files.write_run_config`, the task's own `make_state`, device arrays,
 `Checkpointer.save` with the model in the metadata) without compiling a train step, which
 alone takes ~9 s for the tiny RegNet on 2 cores. Every check here is a consistency check
 (crop geometry, camera equivalence, the task's own `predict`, jit vs eager, restore), so an
@@ -21,12 +21,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from epoch_jax import camera, end_to_end, flows, inference, skeleton
+from epoch_jax import camera, end_to_end, flows, inference, run_files, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.data import cameras, render, synthetic, synthetic_images
 from epoch_jax.data import images as image_data
 from epoch_jax.models import regnet
-from epoch_jax.training import checkpoints, loop
 from epoch_jax.training.liftnet_task import LiftNetTask
 from epoch_jax.training.regnet_task import RegNetTask
 
@@ -45,8 +44,8 @@ def get_config(model: str, arg=None):
 
 def _save_run(workdir: Path, model: str, config, states: dict) -> None:
     workdir.mkdir(parents=True, exist_ok=True)
-    loop.write_run_config(workdir, model, config)
-    with checkpoints.Checkpointer(workdir / checkpoints.CHECKPOINT_DIR) as ckpt:
+    run_files.write_run_config(workdir, model, config)
+    with run_files.Checkpointer(workdir / run_files.CHECKPOINT_DIR) as ckpt:
         for step, state in states.items():
             ckpt.save(step, state, metadata={"model": model, "step": step})
 
@@ -262,7 +261,7 @@ def test_load_regnet_step_and_corrupt_fallback(runs, tmp_path):
     forged = json.loads(meta_file.read_text())
     forged["checksums"][0] ^= 1
     meta_file.write_text(json.dumps(forged))
-    with pytest.warns(checkpoints.CorruptCheckpointWarning, match="step 2"):
+    with pytest.warns(run_files.CorruptCheckpointWarning, match="step 2"):
         reg, meta = end_to_end.load_regnet(copy)
     assert meta["step"] == 1
     chex.assert_trees_all_equal(reg.variables["params"], runs["states"][1].params["net"])
@@ -278,29 +277,29 @@ def test_load_regnet_errors(runs, tmp_path):
     # A config but no checkpoint yet.
     empty = tmp_path / "empty"
     empty.mkdir()
-    shutil.copy(runs["regnet"] / loop.CONFIG_FILE, empty / loop.CONFIG_FILE)
+    shutil.copy(runs["regnet"] / run_files.CONFIG_FILE, empty / run_files.CONFIG_FILE)
     with pytest.raises(FileNotFoundError, match="no checkpoints"):
         end_to_end.load_regnet(empty)
     # A LiftNet checkpoint under a RegNet config.json.
     mixed = tmp_path / "mixed"
     shutil.copytree(runs["liftnet"], mixed)
-    shutil.copy(runs["regnet"] / loop.CONFIG_FILE, mixed / loop.CONFIG_FILE)
+    shutil.copy(runs["regnet"] / run_files.CONFIG_FILE, mixed / run_files.CONFIG_FILE)
     with pytest.raises(ValueError, match="holds checkpoints of model 'liftnet', not 'regnet'"):
         end_to_end.load_regnet(mixed)
     # A checkpoint that says "regnet" but holds another state.
     odd = tmp_path / "odd"
     odd.mkdir()
-    shutil.copy(runs["regnet"] / loop.CONFIG_FILE, odd / loop.CONFIG_FILE)
-    with checkpoints.Checkpointer(odd / checkpoints.CHECKPOINT_DIR) as ckpt:
+    shutil.copy(runs["regnet"] / run_files.CONFIG_FILE, odd / run_files.CONFIG_FILE)
+    with run_files.Checkpointer(odd / run_files.CHECKPOINT_DIR) as ckpt:
         ckpt.save(1, {"params": {"w": jnp.zeros(3)}}, metadata={"model": "regnet"})
     with pytest.raises(ValueError, match="do not hold a RegNet train state"):
         end_to_end.load_regnet(odd)
     # A config.json that does not describe the checkpoint's network.
     other = tmp_path / "other"
     shutil.copytree(runs["regnet"], other)
-    run = json.loads((other / loop.CONFIG_FILE).read_text())
+    run = json.loads((other / run_files.CONFIG_FILE).read_text())
     run["config"]["encoder"]["width"] = 16
-    (other / loop.CONFIG_FILE).write_text(json.dumps(run))
+    (other / run_files.CONFIG_FILE).write_text(json.dumps(run))
     with pytest.raises(ValueError, match=r"do not match its config\.json"):
         end_to_end.load_regnet(other)
 

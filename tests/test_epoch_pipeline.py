@@ -18,9 +18,9 @@ import pytest
 from absl import flags
 from test_end_to_end import get_config, make_runs
 
-from epoch_jax import camera, end_to_end, losses
+from epoch_jax import camera, end_to_end, losses, regnet_inputs, run_files
 from epoch_jax.camera import Camera
-from epoch_jax.data import images, regnet_inputs
+from epoch_jax.data import images
 from epoch_jax.training import loop
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,7 +35,7 @@ def runs(tmp_path_factory):
 def val_inputs(runs):
     """The RegNet run's val split as LiftNet data, and the image data it came from."""
     data = regnet_inputs.lifting_data(runs["regnet"], "val", batch_size=16)
-    config = loop.read_run_config(runs["regnet"])["config"]["data"]
+    config = run_files.read_run_config(runs["regnet"])["config"]["data"]
     import ml_collections
 
     return data, images.make_image_data(ml_collections.ConfigDict(config), "val")
@@ -94,7 +94,7 @@ def test_liftnet_trains_on_regnet_inputs(runs, tmp_path):
     records = [json.loads(line) for line in (tmp_path / "lift" / "metrics.jsonl").open()]
     val = [r for r in records if r.get("split") == "val"]
     assert val and np.isfinite(val[-1]["pa_mpjpe_mm"])
-    saved = loop.read_run_config(tmp_path / "lift")["config"]["data"]
+    saved = run_files.read_run_config(tmp_path / "lift")["config"]["data"]
     assert saved["input"] == "regnet" and saved["regnet_workdir"] == str(runs["regnet"])
 
 

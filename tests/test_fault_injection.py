@@ -133,9 +133,9 @@ def _tiny_state(value: float = 1.0):
 
 
 def test_a_failed_write_is_a_clear_error_that_keeps_older_checkpoints(tmp_path):
-    from epoch_jax.training import checkpoints
+    from epoch_jax import run_files
 
-    with checkpoints.Checkpointer(tmp_path / "ckpt") as ckpt:
+    with run_files.Checkpointer(tmp_path / "ckpt") as ckpt:
         ckpt.save(1, _tiny_state())
         ckpt.wait()
 
@@ -146,13 +146,13 @@ def test_a_failed_write_is_a_clear_error_that_keeps_older_checkpoints(tmp_path):
             )
 
         ckpt._manager.save = full_disk  # what orbax raises when the disk is full
-        with pytest.raises(checkpoints.CheckpointWriteError) as info:
+        with pytest.raises(run_files.CheckpointWriteError) as info:
             ckpt.save(2, _tiny_state(2.0))
     message = str(info.value)
     assert "failed while saving step 2" in message and "File too large" in message
     assert "Is the disk full?" in message and "resumes from step 1" in message
-    assert isinstance(info.value, checkpoints.CheckpointError)  # old handlers still catch it
-    with checkpoints.Checkpointer(tmp_path / "ckpt") as ckpt:
+    assert isinstance(info.value, run_files.CheckpointError)  # old handlers still catch it
+    with run_files.Checkpointer(tmp_path / "ckpt") as ckpt:
         assert ckpt.restore(_tiny_state(0.0)).step == 1
 
 
@@ -160,15 +160,15 @@ def test_a_failed_write_is_a_clear_error_that_keeps_older_checkpoints(tmp_path):
 def test_leftover_temporary_step_directories(tmp_path, cleanup):
     # A writer killed mid-save leaves <step>.orbax-checkpoint-tmp: never listed as a step,
     # replaced by the next save of that step, and deleted on opening with cleanup_tmp=True.
-    from epoch_jax.training import checkpoints
+    from epoch_jax import run_files
 
     directory = tmp_path / "ckpt"
-    with checkpoints.Checkpointer(directory) as ckpt:
+    with run_files.Checkpointer(directory) as ckpt:
         ckpt.save(1, _tiny_state())
     stale = directory / f"7{kr.TMP_MARK}" / "state"
     stale.mkdir(parents=True)
     (stale / "_METADATA").write_text("{")
-    with checkpoints.Checkpointer(directory, cleanup_tmp=cleanup) as ckpt:
+    with run_files.Checkpointer(directory, cleanup_tmp=cleanup) as ckpt:
         assert ckpt.all_steps() == [1] and ckpt.latest_step() == 1
         assert ckpt.restore(_tiny_state(0.0)).step == 1
     assert stale.parent.exists() != cleanup

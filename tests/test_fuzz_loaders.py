@@ -27,11 +27,10 @@ import fixtures_datasets
 import numpy as np
 import pytest
 
-from epoch_jax import fileio, flows
+from epoch_jax import fileio, flows, run_files
 from epoch_jax.data import h36m as h36m_loader
 from epoch_jax.data import images, mocap, mpi_inf_3dhp, pw3d
 from epoch_jax.data.errors import DatasetFormatError
-from epoch_jax.training import loop
 
 CUTS = (0.02, 0.25, 0.5, 0.75, 0.98)  # fractions of the file kept (plus n - 1 bytes)
 FLIPS = 10  # byte positions flipped per file: spread over the file, header and tail
@@ -142,8 +141,8 @@ def _run_config(d: Path):
     import ml_collections
 
     config = ml_collections.ConfigDict({"seed": 0, "train": {"steps": 3, "batch_size": 8}})
-    loop.write_run_config(d, "flow", config)
-    return d / loop.CONFIG_FILE, lambda p: loop.read_run_config(p.parent)
+    run_files.write_run_config(d, "flow", config)
+    return d / run_files.CONFIG_FILE, lambda p: run_files.read_run_config(p.parent)
 
 
 def _flow_prior(d: Path):

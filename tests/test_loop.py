@@ -12,7 +12,8 @@ import numpy as np
 import optax
 import pytest
 
-from epoch_jax.training import checkpoints, loop, metrics_log, precision, registry
+from epoch_jax import run_files
+from epoch_jax.training import loop, metrics_log, precision, registry
 from epoch_jax.training.state import TrainState
 
 _W_TRUE = np.array([[1.0], [-2.0], [0.5]], np.float32)
@@ -135,7 +136,7 @@ def test_metrics_log_schema_and_artifacts(reference):
     assert saved == {"model": "linear", "config": _config().to_dict()}
     assert (workdir / "loss_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert task.finalized == [(6, str(workdir))]
-    with checkpoints.Checkpointer(workdir / "checkpoints") as ckpt:
+    with run_files.Checkpointer(workdir / "checkpoints") as ckpt:
         assert ckpt.all_steps() == [2, 4, 6]
 
 
@@ -145,7 +146,7 @@ def test_resume_after_crash_equals_uninterrupted_run(reference, tmp_path):
     # Crash inside the eval of step 5: checkpoints 2 and 4 exist, step 5's record was written.
     with pytest.raises(KeyboardInterrupt, match="simulated crash"):
         loop.fit(LinearTask(crash_at=5), cfg, tmp_path)
-    with checkpoints.Checkpointer(tmp_path / "checkpoints") as ckpt:
+    with run_files.Checkpointer(tmp_path / "checkpoints") as ckpt:
         assert ckpt.all_steps() == [2, 4]
     assert [r["step"] for r in metrics_log.read_metrics(tmp_path / "metrics.jsonl")] == [
         1,
@@ -175,7 +176,7 @@ def test_corrupt_latest_checkpoint_resumes_from_previous(reference, tmp_path):
     workdir = tmp_path / "run"
     shutil.copytree(ref_dir, workdir)
     (workdir / "checkpoints" / "6" / "state" / "_METADATA").write_text("")  # truncated
-    with pytest.warns(checkpoints.CorruptCheckpointWarning, match=r"step 6 .*Using step 4"):
+    with pytest.warns(run_files.CorruptCheckpointWarning, match=r"step 6 .*Using step 4"):
         state = loop.fit(LinearTask(), _config(), workdir)
     _assert_bitwise(state, ref_state)  # steps 5 and 6 retrained bit for bit
     assert _losses(workdir) == _losses(ref_dir)
@@ -200,14 +201,14 @@ def test_nan_guard_names_step_terms_and_last_checkpoint(tmp_path):
     assert "non-finite ['loss'] at step 4" in message
     assert "loss=nan" in message and "mse=" in message and "reg=" in message
     assert "last good checkpoint is step 2" in message and "resumes" in message
-    with checkpoints.Checkpointer(tmp_path / "checkpoints") as ckpt:
+    with run_files.Checkpointer(tmp_path / "checkpoints") as ckpt:
         assert ckpt.all_steps() == [2]
     assert [r["step"] for r in metrics_log.read_metrics(tmp_path / "metrics.jsonl")] == [2]
     assert math.isfinite(metrics_log.read_metrics(tmp_path / "metrics.jsonl")[0]["loss"])
 
 
 def test_workdir_of_another_model_is_refused(tmp_path):
-    loop.write_run_config(tmp_path, "flow", _config())
+    run_files.write_run_config(tmp_path, "flow", _config())
     with pytest.raises(ValueError, match=r"holds a run of model 'flow'.*not 'linear'"):
         loop.fit(LinearTask(), _config(), tmp_path)
     assert json.loads((tmp_path / "config.json").read_text())["model"] == "flow"

@@ -21,7 +21,8 @@ import ml_collections
 import numpy as np
 import pytest
 
-from epoch_jax.training import checkpoints, distributed, loop, metrics_log
+from epoch_jax import run_files
+from epoch_jax.training import distributed, loop, metrics_log
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS = 4
@@ -167,7 +168,7 @@ def test_two_processes_give_the_loss_curve_of_one(tmp_path):
         np.testing.assert_allclose(finals[0][f"leaf{i}"], ref_leaf, rtol=1e-5, atol=1e-7)
     device = jax.local_devices()[0]
     target = jax.device_put(ref_state, device)
-    with checkpoints.Checkpointer(workdir / "checkpoints") as ckpt:
+    with run_files.Checkpointer(workdir / "checkpoints") as ckpt:
         assert ckpt.all_steps() == [2, 4]
         restored = ckpt.restore(target)
     for i, leaf in enumerate(jax.tree.leaves(restored.state)):

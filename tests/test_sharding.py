@@ -20,8 +20,9 @@ import numpy as np
 import optax
 import pytest
 
+from epoch_jax import run_files
 from epoch_jax.data.batching import EpochIterator
-from epoch_jax.training import checkpoints, loop, metrics_log, registry, sharding
+from epoch_jax.training import loop, metrics_log, registry, sharding
 from epoch_jax.training.state import TrainState
 
 REPO = Path(__file__).resolve().parents[1]
@@ -316,7 +317,7 @@ def test_sharded_run_checkpoints_restore_on_one_device(tmp_path):
     fresh = task.init_state(config, jax.random.key(0), train)
     device = jax.local_devices()[0]
     fresh = jax.device_put(fresh, device)
-    with checkpoints.Checkpointer(tmp_path / "checkpoints") as ckpt:
+    with run_files.Checkpointer(tmp_path / "checkpoints") as ckpt:
         restored = ckpt.restore(fresh)
     assert restored.step == 4
     for a, b in zip(jax.tree.leaves(restored.state), jax.tree.leaves(state), strict=True):

@@ -231,6 +231,20 @@ def init_regnet(encoder_config: Any, key: jax.Array, num_joints: int = skeleton.
     return model, variables
 
 
+def run_settings(config: Any) -> dict[str, Any]:
+    """The values a RegNet run's config fixes for using the trained network: `crop_size` (S),
+    `mu_h` (crop pixels per Psi unit: `config.regnet.mu_h_fraction` x S), `depth_ref_mm` and
+    `attention` (`config.regnet`). Training and the readers of a run (`end_to_end`) take them
+    from here, so both decode alike. A missing field raises AttributeError / KeyError."""
+    crop = int(config.data.crop_size)
+    return {
+        "crop_size": crop,
+        "mu_h": float(config.regnet.mu_h_fraction) * crop,
+        "depth_ref_mm": float(config.regnet.depth_ref_mm),
+        "attention": bool(config.regnet.attention),
+    }
+
+
 # ----------------------------------------------------------------------------- decoding
 def intrinsics_features(f: jax.Array, c: jax.Array, s: jax.Array) -> jax.Array:
     """The 6 intrinsics values the decoder reads: (..., 2) x 3 -> (..., 6).

@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from epoch_jax import cli, flows, inference, pretrained
-from epoch_jax.training import checkpoints
+from epoch_jax import cli, flows, inference, pretrained, run_files
 
 
 def _git_commit() -> str:
@@ -36,7 +35,7 @@ def _git_commit() -> str:
 def export(workdir: Path, out: Path, command: str = "") -> dict:
     """Bundle the newest checkpoint of `workdir` into `out` (module docstring)."""
     params, meta = inference.load_liftnet(workdir)
-    run, loaded = checkpoints.restore_run(workdir, "liftnet")
+    run, loaded = run_files.restore_run(workdir, "liftnet")
     config = run.get("config", {})
     flow_cfg = config.get("flow", {})
     training = {

@@ -34,8 +34,10 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import optax
+from tqdm.auto import tqdm
 
-from epoch_jax import flows, losses, skeleton
+from epoch_jax import flows, losses, padded_batches, skeleton
+from epoch_jax.data import pipeline
 from epoch_jax.training.state import TrainState
 
 SAMPLES_PNG = "flow_samples.png"
@@ -116,8 +118,6 @@ class FlowTask:
     def load_data(self, config: ml_collections.ConfigDict):
         """(train, val) 2D poses `{"x2d": (N, 17, 2)}` from the lifting data pipeline, in the
         prior's coordinates `config.flow.frame` (pixels, or the viewing frame)."""
-        from epoch_jax.data import pipeline  # imported on use: train.py imports tasks lazily
-
         frame = config.flow.frame
         train = _poses_2d(pipeline.make_lifting_data(config.data, "train"), "train", frame)
         val_split = config.data.get("val_split", "val")
@@ -178,18 +178,12 @@ class FlowTask:
         noise_std = state.extra["noise_std"]
         key = jax.random.key(0)  # fixed: the noisy NLL is comparable across evaluations
         n = x2d.shape[0]
-        batch_size = min(batch_size, n)
-        clean, noisy = [], []
-        for i in range(0, n, batch_size):
-            chunk = x2d[i : i + batch_size]
-            m = chunk.shape[0]
-            if m < batch_size:  # pad with copies so the jitted function compiles once
-                chunk = np.concatenate([chunk, np.repeat(chunk[:1], batch_size - m, 0)])
-            index = np.arange(i, i + batch_size, dtype=np.int32)
-            c, z = self._nll_pair(params, chunk, noise_std, key, index)
-            clean.append(np.asarray(c)[:m])
-            noisy.append(np.asarray(z)[:m])
-        return np.concatenate(clean), np.concatenate(noisy)
+        rows = {"x2d": x2d, "index": np.arange(n, dtype=np.int32)}  # the index seeds the noise
+        return padded_batches.map_batches(
+            lambda b: self._nll_pair(params, b["x2d"], noise_std, key, b["index"]),
+            rows,
+            min(batch_size, n),
+        )
 
     def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
         """Mean NLL (nats per pose) of clean (`nll`) and noisy (`nll_noisy`) poses."""
@@ -295,8 +289,6 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
     step = jax.jit(task.train_step)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(k_batch)).ravel().tolist())
     batch = min(int(fc.quick_batch_size), x2d.shape[0])
-    from tqdm.auto import tqdm  # on use, as the training loop's bar
-
     # A bar where the training loop would show one: stderr a terminal, process 0.
     show = sys.stderr.isatty() and jax.process_index() == 0
     for _ in tqdm(range(steps), desc="quick flow prior", unit="step", disable=not show):

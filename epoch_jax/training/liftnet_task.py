@@ -2,7 +2,7 @@
 
 Data (`config.data`): the lifting data of `data.pipeline.make_lifting_data` (2D poses rendered
 from 3D poses through cameras), or with `data.input = "regnet"` RegNet's estimated 2D poses and
-cameras on its image set (`data.regnet_inputs`, the paper's "Pred" rows). The step reads `x2d`
+cameras on its image set (`regnet_inputs`, the paper's "Pred" rows). The step reads `x2d`
 (px) and `cam`; the ground-truth `y3d` is only read by the supervised baseline
 (`config.supervision = "full"`) and by the metrics.
 
@@ -41,8 +41,20 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, evaluation, flows, losses, metrics, normalization, skeleton
+from epoch_jax import (
+    camera,
+    cycle,
+    evaluation,
+    flows,
+    losses,
+    metrics,
+    normalization,
+    padded_batches,
+    regnet_inputs,
+    skeleton,
+)
 from epoch_jax.camera import Camera
+from epoch_jax.data import pipeline
 from epoch_jax.models import liftnet
 from epoch_jax.training import precision
 from epoch_jax.training.flow_task import frame_points, make_optimizer, prior_for
@@ -170,8 +182,6 @@ class LiftNetTask:
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
         """(train, val) lifting data `{"x2d", "y3d", "cam"}` (`data.pipeline`)."""
-        from epoch_jax.data import pipeline, regnet_inputs  # on use: train.py imports lazily
-
         source = config.data.get("input", "gt")
         if source not in regnet_inputs.INPUTS:
             raise ValueError(
@@ -218,8 +228,6 @@ class LiftNetTask:
         random cameras, datasets with their own 2D (h36m, 3dhp, 3dpw, RegNet inputs) and
         `quick_rig = ""` use the training 2D poses as they are.
         """
-        from epoch_jax.data import pipeline
-
         quick_rig = config.flow.get("quick_rig", "")
         if quick_rig not in ("", "random"):
             raise ValueError(f"config.flow.quick_rig: expected '' or 'random', got {quick_rig!r}")
@@ -323,15 +331,11 @@ class LiftNetTask:
         if self._predict is None:
             self._predict = jax.jit(self.predict)
         n = data["x2d"].shape[0]
-        batch_size = max(1, min(int(batch_size), n))
-        out = []
-        for start in range(0, n, batch_size):
-            idx = np.arange(start, min(start + batch_size, n))
-            m = len(idx)
-            idx = np.concatenate([idx, np.full(batch_size - m, idx[0])])  # one compilation
-            cam = jax.tree.map(lambda a, idx=idx: a[idx], data["cam"])
-            out.append(np.asarray(self._predict(state.params, data["x2d"][idx], cam))[:m])
-        return np.concatenate(out)
+        return padded_batches.map_batches(
+            lambda b: self._predict(state.params, b["x2d"], b["cam"]),
+            {"x2d": data["x2d"], "cam": data["cam"]},
+            max(1, min(int(batch_size), n)),
+        )
 
     def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
         """PA-MPJPE, N-MPJPE (ElePose norm-ratio scale, as `evaluate.py`; least-squares beside it)

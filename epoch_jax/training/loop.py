@@ -26,7 +26,6 @@ results as one.
 from __future__ import annotations
 
 import collections
-import json
 import math
 import os
 import sys
@@ -43,13 +42,11 @@ from absl import logging
 from jax.experimental import multihost_utils
 from tqdm.auto import tqdm
 
-from epoch_jax import fileio
 from epoch_jax.data.batching import EpochIterator
+from epoch_jax.run_files import CHECKPOINT_DIR, Checkpointer, abstract_like, write_run_config
 from epoch_jax.training import distributed, metrics_log, precision, sharding
-from epoch_jax.training.checkpoints import CHECKPOINT_DIR, Checkpointer, abstract_like
 from epoch_jax.training.task import Task
 
-CONFIG_FILE = "config.json"
 # config.train fields every model config must define (all ints; see `fit`).
 TRAIN_FIELDS = ("steps", "batch_size", "log_every", "eval_every", "ckpt_every")
 DEFAULT_KEEP_CHECKPOINTS = 3  # config.train.keep_checkpoints, when a config does not set it
@@ -427,52 +424,3 @@ def _train_settings(config: ml_collections.ConfigDict) -> dict[str, int]:
                 f"received {value!r}"
             )
     return hp
-
-
-def read_run_config(workdir: str | os.PathLike) -> dict | None:
-    """`{"model": name, "config": {...}}` from `WORKDIR/config.json`, or None if absent."""
-    path = Path(workdir) / CONFIG_FILE
-    if not path.exists():
-        return None
-    # Invalid JSON (a torn write, a bad edit): a DatasetFormatError (a ValueError) naming it.
-    run = fileio.read_json(path, hint="fix or delete it")
-    if not isinstance(run, dict):
-        raise fileio.DatasetFormatError(
-            path, "<file>", f'expected a JSON object {{"model", "config"}}, got {run!r:.80}'
-        )
-    return run
-
-
-def write_run_config(workdir: str | os.PathLike, model: str, config, *, write: bool = True) -> None:
-    """Write the resolved config; refuse a workdir that holds a run of another model.
-
-    `write=False` only checks (processes other than 0)."""
-    workdir = Path(workdir)
-    new = json.loads(config.to_json_best_effort())
-    old = read_run_config(workdir)
-    if old is not None:
-        if old.get("model") != model:
-            raise ValueError(
-                f"{workdir} holds a run of model {old.get('model')!r} ({workdir / CONFIG_FILE}), "
-                f"not {model!r}: refusing to resume it. Pass another --workdir (or delete that "
-                "directory to start over)."
-            )
-        changed = _changed_fields(old.get("config", {}), new)
-        if changed and write:
-            logging.warning("config changed since the last run in %s: %s", workdir, changed)
-    if not write:
-        return
-    tmp = workdir / (CONFIG_FILE + ".tmp")
-    tmp.write_text(json.dumps({"model": model, "config": new}, indent=2, sort_keys=True) + "\n")
-    tmp.replace(workdir / CONFIG_FILE)
-
-
-def _changed_fields(old: dict, new: dict, prefix: str = "") -> list[str]:
-    out = []
-    for k in sorted(set(old) | set(new)):
-        a, b = old.get(k), new.get(k)
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += _changed_fields(a, b, f"{prefix}{k}.")
-        elif a != b:
-            out.append(f"{prefix}{k}: {a!r} -> {b!r}")
-    return out

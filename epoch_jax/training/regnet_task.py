@@ -49,7 +49,7 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, flows, losses, metrics, rle, skeleton
+from epoch_jax import camera, cycle, flows, losses, metrics, padded_batches, rle, skeleton
 from epoch_jax.data import images as image_data
 from epoch_jax.models import regnet
 from epoch_jax.training.flow_task import (  # noqa: F401 (NoFlowPriorWarning: re-exported)
@@ -80,14 +80,10 @@ class Settings:
 
     @classmethod
     def from_config(cls, config: ml_collections.ConfigDict) -> Settings:
-        crop = int(config.data.crop_size)
         lc = config.loss
         variant = str(lc.rle_variant)
         return cls(
-            crop_size=crop,
-            mu_h=float(config.regnet.mu_h_fraction) * crop,
-            depth_ref_mm=float(config.regnet.depth_ref_mm),
-            attention=bool(config.regnet.attention),
+            **regnet.run_settings(config),
             weights=tuple((k, float(lc[k])) for k in regnet.DEFAULT_WEIGHTS),
             rle_variant=variant,
             rle_range=rle.loss_range(variant, float(lc.rle_sigma_min), float(lc.rle_sigma_max)),
@@ -267,16 +263,7 @@ class RegNetTask:
         compilation."""
         if self._eval_fn is None:
             self._eval_fn = jax.jit(lambda st, b: self.predict(st, b)[1])
-        n = len(data["x2d"])
-        chunks: dict[str, list[np.ndarray]] = {}
-        for start in range(0, n, batch_size):
-            idx = np.arange(start, min(start + batch_size, n))
-            m = len(idx)
-            idx = np.concatenate([idx, np.full(batch_size - m, idx[0])])
-            batch = jax.tree.map(lambda a, idx=idx: a[idx], data)
-            for k, v in self._eval_fn(state, batch).items():
-                chunks.setdefault(k, []).append(np.asarray(v)[:m])
-        return {k: np.concatenate(v) for k, v in chunks.items()}
+        return padded_batches.map_batches(lambda b: self._eval_fn(state, b), data, batch_size)
 
     @staticmethod
     def eval_batch_size(config: ml_collections.ConfigDict, data: dict) -> int:

@@ -16,6 +16,9 @@ frame, `from_camera_frame(to_camera_frame(y_gt, cam_gt), cam_pred)`: a rigid map
 world-frame error against it is the camera-frame error, the usual convention for estimated
 cameras. The "data" bone-ratio prior reads these poses too; ratios do not change under a
 rigid map.
+
+A reader of a RegNet run (it restores the run through `end_to_end.load_regnet` and never
+imports training); LiftNet's training task asks it for its data.
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ from pathlib import Path
 import jax
 import ml_collections
 import numpy as np
+from tqdm.auto import tqdm
 
-from epoch_jax import camera
+from epoch_jax import camera, end_to_end, padded_batches, run_files
+from epoch_jax.data import images
 
 INPUTS = ("gt", "regnet")  # config.data.input
 DEFAULT_BATCH_SIZE = 64
@@ -63,9 +68,6 @@ def lifting_splits(
       ValueError: `regnet_workdir` is empty or not a RegNet run, or a split has no images.
       FileNotFoundError: no run config or no checkpoint there.
     """
-    from epoch_jax import end_to_end
-    from epoch_jax.training import loop
-
     if not str(regnet_workdir):
         raise ValueError(
             "config.data.regnet_workdir: input 'regnet' needs a RegNet run (python train.py "
@@ -73,7 +75,7 @@ def lifting_splits(
         )
     workdir = Path(regnet_workdir)
     params, meta = end_to_end.load_regnet(workdir)  # checks that this is a RegNet run
-    data_config = ml_collections.ConfigDict(loop.read_run_config(workdir)["config"]["data"])
+    data_config = ml_collections.ConfigDict(run_files.read_run_config(workdir)["config"]["data"])
     fn = jax.jit(end_to_end.regnet_from_crops)
     out = {}
     for split in splits:
@@ -87,36 +89,22 @@ def lifting_splits(
 
 def _estimates(fn, params, data_config, split: str, batch_size: int, progress: bool) -> dict:
     """One split through the jitted RegNet `fn`, in fixed-size (padded) batches."""
-    from tqdm.auto import tqdm
-
-    from epoch_jax.data import images
-
     data = images.make_image_data(data_config, split)
     n = len(data["y3d"])
     if n == 0:
         raise ValueError(f"the RegNet run's {split!r} split has no images")
-    batch_size = max(1, min(int(batch_size), n))
-    x2d, y3d, cams = [], [], []
+
+    def estimate(batch):
+        out = fn(batch["image"], batch["box"], batch["image_size"], params)
+        gt = camera.from_camera_frame(camera.to_camera_frame(batch["y3d"], batch["cam"]), out.cam)
+        return {"x2d": out.x2d, "y3d": gt, "cam": out.cam}
+
+    rows = {k: data[k] for k in ("image", "box", "image_size", "y3d", "cam")}
     bar = tqdm(total=n, desc=f"RegNet estimates ({split})", unit="img", disable=not progress)
-    for start in range(0, n, batch_size):
-        idx = np.arange(start, min(start + batch_size, n))
-        m = len(idx)
-        idx = np.concatenate([idx, np.full(batch_size - m, idx[-1])])  # one compilation
-        cam_gt = jax.tree.map(lambda a, idx=idx: np.asarray(a)[idx], data["cam"])
-        out = fn(
-            np.asarray(data["image"][idx]),
-            np.asarray(data["box"])[idx],
-            np.asarray(data["image_size"])[idx],
-            params,
+    try:
+        out = padded_batches.map_batches(
+            estimate, rows, max(1, min(int(batch_size), n)), on_batch=bar.update
         )
-        gt = camera.from_camera_frame(camera.to_camera_frame(data["y3d"][idx], cam_gt), out.cam)
-        x2d.append(np.asarray(out.x2d)[:m])
-        y3d.append(np.asarray(gt)[:m])
-        cams.append(jax.tree.map(lambda a, m=m: np.asarray(a)[:m], out.cam))
-        bar.update(m)
-    bar.close()
-    return {
-        "x2d": np.concatenate(x2d).astype(np.float32),
-        "y3d": np.concatenate(y3d).astype(np.float32),
-        "cam": jax.tree.map(lambda *a: np.concatenate(a).astype(np.float32), *cams),
-    }
+    finally:
+        bar.close()
+    return jax.tree.map(lambda a: a.astype(np.float32), out)

@@ -1,13 +1,23 @@
-"""Step checkpoints of a train state (orbax `CheckpointManager`), verified on restore.
+"""A training run's files: `WORKDIR/config.json` and the step checkpoints in `WORKDIR/checkpoints/`.
 
-Layout: `DIRECTORY/<step>/{state, meta}`; `meta` is JSON holding the step, a checksum of every
-state leaf and the caller's metadata. Restoring always goes through an abstract target (shapes,
-dtypes and shardings of a freshly built state), so arrays come back where the live state puts
-them and the result is the caller's own pytree type (e.g. a `TrainState` with its `apply_fn`
-and `tx`). A checkpoint that fails to load or whose checksums differ (a truncated or deleted
-file, a crash while a disk was failing) is reported with a `CorruptCheckpointWarning`, the
-previous one is used, and the bad step directory is moved to `DIRECTORY_corrupt/` so the run
-can save that step again.
+One module for both sides: the training loop writes a run (`write_run_config`, a
+`Checkpointer` that saves and moves corrupt steps aside) and readers of a run
+(`inference.load_liftnet`, `end_to_end.load_regnet`, the commands) restore it (`restore_run`:
+checksums verified, the run's files left alone), so the format is defined once and a reader
+never imports training. It imports no network, loader or training code.
+
+`config.json` is `{"model": name, "config": the resolved config}`, written by process 0 with
+an atomic rename.
+
+Checkpoints: step checkpoints of a train state (orbax `CheckpointManager`), verified on
+restore. Layout: `DIRECTORY/<step>/{state, meta}`; `meta` is JSON holding the step, a checksum
+of every state leaf and the caller's metadata. Restoring always goes through an abstract target
+(shapes, dtypes and shardings of a freshly built state), so arrays come back where the live
+state puts them and the result is the caller's own pytree type (e.g. a `TrainState` with its
+`apply_fn` and `tx`). A checkpoint that fails to load or whose checksums differ (a truncated or
+deleted file, a crash while a disk was failing) is reported with a `CorruptCheckpointWarning`,
+the previous one is used, and the bad step directory is moved to `DIRECTORY_corrupt/` so the
+run can save that step again.
 
 A process killed while orbax writes a step leaves `<step>.orbax-checkpoint-tmp` (never a
 half-written `<step>`: the directory is renamed into place once complete), which the step
@@ -21,6 +31,7 @@ before it starts the next), `wait` or `close`; the steps saved before it stay us
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import warnings
@@ -30,7 +41,12 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+from absl import logging
+from jax.experimental import multihost_utils
 
+from epoch_jax import fileio
+
+CONFIG_FILE = "config.json"  # WORKDIR/config.json
 CHECKPOINT_DIR = "checkpoints"  # WORKDIR/checkpoints
 DEFAULT_MAX_TO_KEEP = 3
 
@@ -320,6 +336,57 @@ class Checkpointer:
             ) from err
 
 
+# ----------------------------------------------------------------------------- config.json
+def read_run_config(workdir: str | os.PathLike) -> dict | None:
+    """`{"model": name, "config": {...}}` from `WORKDIR/config.json`, or None if absent."""
+    path = Path(workdir) / CONFIG_FILE
+    if not path.exists():
+        return None
+    # Invalid JSON (a torn write, a bad edit): a DatasetFormatError (a ValueError) naming it.
+    run = fileio.read_json(path, hint="fix or delete it")
+    if not isinstance(run, dict):
+        raise fileio.DatasetFormatError(
+            path, "<file>", f'expected a JSON object {{"model", "config"}}, got {run!r:.80}'
+        )
+    return run
+
+
+def write_run_config(workdir: str | os.PathLike, model: str, config, *, write: bool = True) -> None:
+    """Write the resolved config; refuse a workdir that holds a run of another model.
+
+    `write=False` only checks (processes other than 0)."""
+    workdir = Path(workdir)
+    new = json.loads(config.to_json_best_effort())
+    old = read_run_config(workdir)
+    if old is not None:
+        if old.get("model") != model:
+            raise ValueError(
+                f"{workdir} holds a run of model {old.get('model')!r} ({workdir / CONFIG_FILE}), "
+                f"not {model!r}: refusing to resume it. Pass another --workdir (or delete that "
+                "directory to start over)."
+            )
+        changed = _changed_fields(old.get("config", {}), new)
+        if changed and write:
+            logging.warning("config changed since the last run in %s: %s", workdir, changed)
+    if not write:
+        return
+    tmp = workdir / (CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps({"model": model, "config": new}, indent=2, sort_keys=True) + "\n")
+    tmp.replace(workdir / CONFIG_FILE)
+
+
+def _changed_fields(old: dict, new: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _changed_fields(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} -> {b!r}")
+    return out
+
+
+# ----------------------------------------------------------------------------- readers
 def restore_run(
     workdir: str | os.PathLike, model: str, step: int | None = None
 ) -> tuple[dict, Restored]:
@@ -337,12 +404,10 @@ def restore_run(
       ValueError: the run or its checkpoints are of another model.
       CheckpointError: no checkpoint could be restored.
     """
-    from epoch_jax.training import loop  # loop imports this module
-
     workdir = Path(workdir)
-    run = loop.read_run_config(workdir)
+    run = read_run_config(workdir)
     if run is None:
-        raise FileNotFoundError(f"{workdir / loop.CONFIG_FILE}: no run config in this workdir")
+        raise FileNotFoundError(f"{workdir / CONFIG_FILE}: no run config in this workdir")
     if run.get("model") != model:
         raise ValueError(f"{workdir} holds a run of model {run.get('model')!r}, not {model!r}")
     ckpt_dir = (workdir / CHECKPOINT_DIR).resolve()
@@ -359,8 +424,6 @@ def restore_run(
 def _sync_processes(name: str) -> None:
     """A barrier of every process of the job (nothing to wait for with one process)."""
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices(name)
 
 
