@@ -20,9 +20,9 @@ from absl import app, flags
 from ml_collections import config_flags
 
 from epoch_jax import cli as cli_lib
+from epoch_jax.training import registry, run
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-DEFAULT_WORKDIR_ROOT = Path("workdirs")
 
 
 def parse_flags(argv: list[str], flag_values: flags.FlagValues, config_dir: Path = CONFIG_DIR):
@@ -30,33 +30,17 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues, config_dir: Path
 
     `--model` is parsed first because it picks the default `--config` file.
     """
-    from epoch_jax.training import registry
-
-    flags.DEFINE_string(
-        "model",
-        None,
-        f"model to train: {', '.join(registry.available_models())} (or package.module:Task)",
-        flag_values=flag_values,
-    )
-    flags.DEFINE_string(
-        "workdir", None, "run directory (default workdirs/<model>)", flag_values=flag_values
-    )
+    models = ", ".join(registry.available_models())
+    help_model = f"model to train: {models} (or package.module:Task)"
+    flags.DEFINE_string("model", None, help_model, flag_values=flag_values)
+    help_workdir = "run directory (default workdirs/<model>)"
+    flags.DEFINE_string("workdir", None, help_workdir, flag_values=flag_values)
     flag_values(argv, known_only=True)
-    model = flag_values.model
-    if not model:
-        raise flags.Error(f"--model is required (one of {', '.join(registry.available_models())})")
-    default_config = None
-    if registry.is_builtin(model):
-        default_config = config_dir / f"{model}.py"
-        if not default_config.exists() and not _has_flag(argv, "config"):
-            raise flags.Error(f"no default config {default_config} for --model={model}")
-    elif ":" not in model:
-        raise flags.Error(
-            f"unknown --model={model}: choose one of {', '.join(registry.available_models())} "
-            "(or a task class as package.module:TaskClass)"
-        )
-    elif not _has_flag(argv, "config"):
-        raise flags.Error(f"--model={model} is not a built-in model: pass --config=<file.py>")
+    try:
+        given = cli_lib.has_flag(argv, "config")
+        default_config = run.default_config_file(flag_values.model, config_dir, config_given=given)
+    except ValueError as err:
+        raise flags.Error(str(err)) from None
     try:
         # The default config is loaded (and overridden) as soon as the flag is defined.
         config_flags.DEFINE_config_file(
@@ -71,43 +55,20 @@ def parse_flags(argv: list[str], flag_values: flags.FlagValues, config_dir: Path
     except (AttributeError, KeyError) as err:
         # How ml_collections reports a --config.* override naming no field (a typo); bad
         # values and config-file errors already arrive as flags.Error.
-        raise flags.Error(
-            f"--config override of a field the config does not have: {_message(err)}"
-        ) from err
+        text = cli_lib.config_override_message(err)
+        raise flags.Error(f"--config override of a field the config does not have: {text}") from err
     if len(rest) > 1:
         raise flags.Error(f"unexpected positional arguments: {rest[1:]}")
     # ml_collections defers a missing or broken config file's error to the first field access.
-    config_arg = flag_values["config"].config_filename
-    if config_arg and not Path(config_arg.split(":", 1)[0]).is_file():
-        raise flags.Error(f"--config: no such config file {config_arg.split(':', 1)[0]!r}")
-    workdir = flag_values.workdir
-    return model, workdir, flag_values.config
-
-
-def _message(err: BaseException) -> str:
-    # ml_collections raises AttributeError(KeyError("'name'\nDid you mean ...")).
-    while err.args and isinstance(err.args[0], BaseException):
-        err = err.args[0]
-    text = err.args[0] if err.args and isinstance(err.args[0], str) else str(err)
-    return " ".join(text.split())
-
-
-def _has_flag(argv: list[str], name: str) -> bool:
-    return any(a.lstrip("-").split("=", 1)[0] == name for a in argv[1:] if a.startswith("-"))
-
-
-def train(parsed) -> None:
-    model, workdir, config = parsed
-    from epoch_jax.training import loop, registry
-
-    task = registry.get_task(model)
-    workdir = Path(workdir) if workdir else DEFAULT_WORKDIR_ROOT / task.name
-    loop.fit(task, config, workdir)
+    config_file = (flag_values["config"].config_filename or "").split(":", 1)[0]
+    if config_file and not Path(config_file).is_file():
+        raise flags.Error(f"--config: no such config file {config_file!r}")
+    return flag_values.model, flag_values.workdir, flag_values.config
 
 
 def main(parsed) -> None:
     # The shared boundary: user errors as one message (exit 2), quiet third-party logging.
-    cli_lib.run_cli(train, parsed, prog="train.py")
+    cli_lib.run_cli(run.train, *parsed, prog="train.py")
 
 
 def _parse_or_exit(argv: list[str]):

@@ -223,3 +223,17 @@ def parse_or_exit(parse: Callable[..., Any], argv: list[str], *args, prog: str) 
     """A custom absl `flags_parser` inside the boundary: `parse(argv, *args)`; a flag error
     exits with `EXIT_USER` (absl reports errors itself only for its default parser)."""
     return run_cli(parse, argv, *args, prog=prog)
+
+
+def has_flag(argv: Sequence[str], name: str) -> bool:
+    """Whether `argv` (argv[0] the program) gives `--name` (or `-name`), with or without a value."""
+    return any(a.lstrip("-").split("=", 1)[0] == name for a in argv[1:] if a.startswith("-"))
+
+
+def config_override_message(err: BaseException) -> str:
+    """The one-line message of ml_collections' error for a `--config.*` override naming no
+    field: it raises AttributeError(KeyError("'name'\\nDid you mean ...")), nested."""
+    while err.args and isinstance(err.args[0], BaseException):
+        err = err.args[0]
+    text = err.args[0] if err.args and isinstance(err.args[0], str) else str(err)
+    return " ".join(text.split())

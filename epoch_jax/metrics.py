@@ -53,7 +53,9 @@ undefined where singular values coincide, so it is an evaluation metric, not a l
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+import math
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -68,6 +70,19 @@ AUC_THRESHOLDS_MM = np.linspace(0.0, 150.0, 31)
 
 ALIGNMENTS = ("none", "root", "scale", "procrustes")
 SCALE_MODES = ("lstsq", "frobenius")
+
+# The per-sample metrics of `pose_metrics` (the evaluation's table and JSON keys).
+METRIC_NAMES: tuple[str, ...] = (
+    "mpjpe", "n_mpjpe", "n_mpjpe_lstsq", "pa_mpjpe", "pck", "auc", "n_pck", "n_auc",
+)  # fmt: skip
+# Frames per metric evaluation inside a jitted program. jaxlib 0.10.2's CPU LAPACK kernels
+# (the SVD and LU of PA-MPJPE) split a large batch over XLA's intra-op thread pool and block
+# waiting for the pieces; two such calls running at once on a 2-core machine (a pool of 2
+# threads) wait on each other forever. Measured here (2 cores): a 1024-frame step hangs
+# within ~30 calls, 512-frame steps ran 400 calls and 128..256-frame steps 1500+ calls without
+# a hang. Metrics therefore run over chunks of this many frames (`jax.lax.map`, one chunk at a
+# time); on GPU the loop costs a few sequential iterations per batch.
+METRIC_CHUNK = 128
 
 
 # ----------------------------------------------------------------------------- validation
@@ -354,3 +369,79 @@ def auc(
     correct = err[..., None, :] < thresholds.astype(err.dtype)[:, None]  # (..., T, J')
     value = 100.0 * jnp.mean(correct.astype(err.dtype), axis=(-2, -1))
     return _nan_where_nonfinite(value, err)
+
+
+# ----------------------------------------------------------------------- every metric per sample
+def pose_metrics(
+    pred: jax.Array,
+    gt: jax.Array,
+    *,
+    joints: Sequence[int] | None = None,
+    n_scale: str = "frobenius",
+    allow_reflection: bool = False,
+    pck_threshold: float = PCK_THRESHOLD_MM,
+    auc_thresholds=AUC_THRESHOLDS_MM,
+    chunk: int | None = METRIC_CHUNK,
+) -> dict[str, jax.Array]:
+    """Every evaluation metric per sample: (..., J, 3), (..., J, 3) mm -> {name: (...)}.
+
+    Both poses in the same frame (`evaluation`'s module docstring). Keys `METRIC_NAMES`: `mpjpe`,
+    `n_mpjpe` (scale `n_scale`), `n_mpjpe_lstsq`, `pa_mpjpe` (mm) and `pck`, `auc` (no scale),
+    `n_pck`, `n_auc` (scale `n_scale`) in percent. `joints` restricts every metric to a joint
+    subset (H36M indices). Pure jnp; the keyword options are static under jit. More than
+    `chunk` poses are evaluated `chunk` at a time (`METRIC_CHUNK`: avoids a jaxlib CPU
+    deadlock of large batched SVDs); None evaluates all at once.
+    """
+    fn = functools.partial(
+        _pose_metrics,
+        joints=None if joints is None else tuple(joints),
+        n_scale=n_scale,
+        allow_reflection=allow_reflection,
+        pck_threshold=pck_threshold,
+        auc_thresholds=auc_thresholds,
+    )
+    return map_chunks(fn, (pred, gt), chunk)
+
+
+def _pose_metrics(pred, gt, *, joints, n_scale, allow_reflection, pck_threshold, auc_thresholds):
+    kw = {"joints": joints}
+    return {
+        "mpjpe": mpjpe(pred, gt, **kw),
+        "n_mpjpe": n_mpjpe(pred, gt, scale=n_scale, **kw),
+        "n_mpjpe_lstsq": n_mpjpe(pred, gt, scale="lstsq", **kw),
+        "pa_mpjpe": pa_mpjpe(pred, gt, allow_reflection=allow_reflection, **kw),
+        "pck": pck(pred, gt, threshold=pck_threshold, **kw),
+        "auc": auc(pred, gt, thresholds=auc_thresholds, **kw),
+        "n_pck": pck(pred, gt, threshold=pck_threshold, scale=n_scale, **kw),
+        "n_auc": auc(pred, gt, thresholds=auc_thresholds, scale=n_scale, **kw),
+    }
+
+
+def map_chunks(fn: Callable, poses: tuple[jax.Array, ...], chunk: int | None):
+    """Apply `fn` to (..., J, 3) pose arrays `chunk` poses at a time; same result as `fn`.
+
+    The leading dimensions of `poses` broadcast and are flattened; the last chunk is padded
+    with copies of the last pose (dropped again). `fn` maps (C, J, 3) arrays to a pytree of
+    (C, ...) arrays; the result has the leading dimensions of `poses` in front.
+    """
+    poses = jnp.broadcast_arrays(*(jnp.asarray(p) for p in poses))
+    lead, tail = poses[0].shape[:-2], poses[0].shape[-2:]
+    n = math.prod(lead)
+    if chunk is None or n <= chunk:
+        return fn(*poses)
+    if chunk < 1:
+        raise ValueError(f"chunk: expected a positive integer or None, got {chunk}")
+    num = -(-n // chunk)
+    flat = [p.reshape(n, *tail) for p in poses]
+    padded = [jnp.pad(p, ((0, num * chunk - n), (0, 0), (0, 0)), mode="edge") for p in flat]
+    out = jax.lax.map(lambda ps: fn(*ps), tuple(p.reshape(num, chunk, *tail) for p in padded))
+    return jax.tree.map(
+        lambda a: a.reshape(num * chunk, *a.shape[2:])[:n].reshape(*lead, *a.shape[2:]), out
+    )
+
+
+def pck_curve(pred, gt, thresholds, *, scale=None, joints=None) -> jax.Array:
+    """PCK at each threshold: (..., J, 3) x2, (T,) mm -> (..., T) percent (`pck`)."""
+    thresholds = jnp.asarray(thresholds, jnp.float32)
+    fn = lambda t: pck(pred, gt, threshold=t, scale=scale, joints=joints)
+    return jnp.moveaxis(jax.vmap(fn)(thresholds), 0, -1)

@@ -323,7 +323,7 @@ class Checkpointer:
             raise
         except Exception as err:
             # The step directories on disk: the manager may be in no state to answer.
-            complete = sorted(int(p.name) for p in self.directory.iterdir() if p.name.isdigit())
+            complete = _step_dirs(self.directory)
             resume = (
                 f"the complete checkpoints are {complete}; once there is room, rerunning the "
                 f"same command resumes from step {complete[-1]}"
@@ -387,6 +387,18 @@ def _changed_fields(old: dict, new: dict, prefix: str = "") -> list[str]:
 
 
 # ----------------------------------------------------------------------------- readers
+def checkpoint_steps(workdir: str | os.PathLike) -> list[int]:
+    """The steps of `workdir`'s complete checkpoint directories (`checkpoints/<step>/`),
+    ascending, without opening them; [] when there is none (an unfinished
+    `<step>.orbax-checkpoint-tmp` does not count)."""
+    directory = Path(workdir) / CHECKPOINT_DIR
+    return _step_dirs(directory) if directory.is_dir() else []
+
+
+def _step_dirs(directory: Path) -> list[int]:
+    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit())
+
+
 def restore_run(
     workdir: str | os.PathLike, model: str, step: int | None = None
 ) -> tuple[dict, Restored]:

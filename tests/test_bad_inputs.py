@@ -24,7 +24,9 @@ from absl import flags
 
 from epoch_jax import camera, metrics, normalization, run_files
 from epoch_jax.camera import Camera
+from epoch_jax.cli import UserError
 from epoch_jax.data import batching, errors, mocap, pipeline, render
+from epoch_jax.evaluation import command
 from epoch_jax.training import loop, registry
 
 REPO = Path(__file__).resolve().parents[1]
@@ -914,10 +916,8 @@ def test_evaluate_a_run_killed_during_its_first_checkpoint(evaluate_cli, tmp_pat
     args = evaluate_cli.parse_flags(
         ["evaluate.py", "--dataset=synthetic", f"--workdir={tmp_path}"], flags.FlagValues()
     )
-    with pytest.raises(
-        evaluate_cli.UserError, match=r"(?s)No checkpoint in .*python train\.py --model=liftnet"
-    ):
-        evaluate_cli.load_predictor(args, {"model": "liftnet"})
+    with pytest.raises(UserError, match=r"(?s)No checkpoint in .*python train\.py --model=liftnet"):
+        command.load_predictor(args, {"model": "liftnet"})
 
 
 def test_evaluate_rejects_unknown_dataset_and_data_keys(evaluate_cli, tmp_path):

@@ -21,6 +21,7 @@ from test_end_to_end import get_config, make_runs
 from epoch_jax import camera, end_to_end, losses, regnet_inputs, run_files
 from epoch_jax.camera import Camera
 from epoch_jax.data import images
+from epoch_jax.evaluation import command
 from epoch_jax.training import loop
 
 REPO = Path(__file__).resolve().parents[1]
@@ -120,7 +121,7 @@ def cli():
 
 def _evaluate(cli, *argv) -> dict:
     args = cli.parse_flags(["evaluate.py", *argv, "--noprogress"], flags.FlagValues())
-    paths = cli.run(args, out=io.StringIO())
+    paths = command.run(args, out=io.StringIO())
     return json.loads(Path(paths["json"]).read_text())
 
 

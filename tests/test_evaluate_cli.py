@@ -16,6 +16,9 @@ import numpy as np
 import pytest
 from absl import flags
 
+from epoch_jax.cli import UserError
+from epoch_jax.evaluation import command
+
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "evaluate.py"
 DEV_NPZ = REPO.parent / "shared" / "data" / "cmu_mocap17_dev.npz"
@@ -102,8 +105,8 @@ def test_missing_dataset_is_one_clear_message(cli, tmp_path, capsys):
 
 def test_no_checkpoint_says_how_to_train(cli, tmp_path):
     args = _args(cli, "--dataset=synthetic", f"--workdir={tmp_path}")
-    with pytest.raises(cli.UserError) as err:
-        cli.run(args)
+    with pytest.raises(UserError) as err:
+        command.run(args)
     assert err.value.exit_code == 2
     assert f"No checkpoint in {tmp_path}" in str(err.value)
     assert f"python train.py --model=liftnet --workdir={tmp_path}" in str(err.value)
@@ -121,8 +124,8 @@ def test_unavailable_options_exit_2(cli, tmp_path):
     for argv, message in cases.items():
         dataset = "synthetic_images" if "--model=oracle" in argv else "synthetic"
         args = _args(cli, f"--dataset={dataset}", f"--workdir={tmp_path}", *argv)
-        with pytest.raises(cli.UserError) as err:
-            cli.run(args)
+        with pytest.raises(UserError) as err:
+            command.run(args)
         assert err.value.exit_code == 2, argv
         assert message in str(err.value), argv
 
@@ -136,8 +139,8 @@ def test_image_models_without_a_regnet_run_exit_2(cli, tmp_path):
         "--model=epoch",
         f"--regnet_workdir={missing}",
     )
-    with pytest.raises(cli.UserError) as err:
-        cli.run(args)
+    with pytest.raises(UserError) as err:
+        command.run(args)
     assert err.value.exit_code == 2
     assert f"No usable RegNet run in {missing}" in str(err.value)
     assert f"python train.py --model=regnet --workdir={missing}" in str(err.value)
@@ -146,12 +149,12 @@ def test_image_models_without_a_regnet_run_exit_2(cli, tmp_path):
 def test_which_regnet_run(cli, tmp_path):
     base = ("--dataset=synthetic_images", f"--workdir={tmp_path}")
     args = _args(cli, *base, "--model=epoch")
-    assert cli.regnet_workdir(args, None) == Path("workdirs/regnet")
+    assert command.regnet_workdir(args, None) == Path("workdirs/regnet")
     trained_on = {"config": {"data": {"input": "regnet", "regnet_workdir": "/runs/reg"}}}
-    assert cli.regnet_workdir(args, trained_on) == Path("/runs/reg")
+    assert command.regnet_workdir(args, trained_on) == Path("/runs/reg")
     flagged = _args(cli, *base, "--model=epoch", "--regnet_workdir=/other")
-    assert cli.regnet_workdir(flagged, trained_on) == Path("/other")
-    assert cli.regnet_workdir(_args(cli, *base, "--model=regnet"), trained_on) == tmp_path
+    assert command.regnet_workdir(flagged, trained_on) == Path("/other")
+    assert command.regnet_workdir(_args(cli, *base, "--model=regnet"), trained_on) == tmp_path
 
 
 def test_flags_are_checked(cli, tmp_path):
@@ -174,20 +177,20 @@ def test_data_config_layers_defaults_run_config_and_command_line(cli, tmp_path):
     trained = {"name": "mocap", "path": "/train.npz", "rig_subject": "S5", "margin_px": 7.0}
     run = {"model": "liftnet", "config": {"data": trained}}
     args = _args(cli, "--dataset=mocap", f"--workdir={tmp_path}", "--config.data.margin_px=3")
-    config = cli.data_config(args, run)
+    config = command.data_config(args, run)
     assert config.name == "mocap"
     assert (config.path, config.rig_subject) == ("/train.npz", "S5")  # as trained
     assert config.margin_px == 3.0  # the command line wins
     assert config.split == ""  # the protocol's split (mocap: the whole file)
-    other = cli.data_config(_args(cli, "--dataset=h36m", f"--workdir={tmp_path}"), run)
+    other = command.data_config(_args(cli, "--dataset=h36m", f"--workdir={tmp_path}"), run)
     assert other.path == "" and other.rig_subject == "S1"  # another dataset: defaults
 
 
 @pytest.mark.skipif(not DEV_NPZ.exists(), reason="needs ../shared/data/cmu_mocap17_dev.npz")
 def test_mocap_whole_file_unless_a_split_is_named(cli, tmp_path):
     base = ["--dataset=mocap", f"--workdir={tmp_path}", f"--config.data.path={DEV_NPZ}"]
-    whole, _ = cli.load_data(_args(cli, *base), None)
-    val, _ = cli.load_data(_args(cli, *base, "--config.data.split=val"), None)
+    whole, _ = command.load_data(_args(cli, *base), None)
+    val, _ = command.load_data(_args(cli, *base, "--config.data.split=val"), None)
     assert whole["report"]["split"] == "all" and val["report"]["split"] == "val"
     with np.load(DEV_NPZ) as npz:
         n_val_seq = int((npz["split"] == "val").sum())
@@ -215,14 +218,12 @@ def test_liftnet_predictor_passes_the_parameters_as_traced_leaves(cli, tmp_path,
 
     fake = types.ModuleType("epoch_jax.inference")
     fake.load_liftnet, fake.lift = load_liftnet, lift
-    monkeypatch.setitem(sys.modules, "epoch_jax.inference", fake)
-    # `from epoch_jax import inference` reads the package attribute (set by its __init__).
-    import epoch_jax
+    from epoch_jax import predictors
 
-    monkeypatch.setattr(epoch_jax, "inference", fake, raising=False)
+    monkeypatch.setattr(predictors, "inference", fake)  # what the predictors call
     (tmp_path / "checkpoints" / "100").mkdir(parents=True)
     args = _args(cli, "--dataset=synthetic", f"--workdir={tmp_path}")
-    fn, input_keys, meta = cli.load_predictor(args, {"model": "liftnet"})
+    fn, input_keys, meta = command.load_predictor(args, {"model": "liftnet"})
     assert calls == [tmp_path] and input_keys == ("x2d", "cam")
     assert meta["checkpoint_steps"] == [100]
     assert any(np.allclose(leaf, 7.0) for leaf in jax.tree.leaves(fn))
@@ -232,8 +233,8 @@ def test_liftnet_predictor_passes_the_parameters_as_traced_leaves(cli, tmp_path,
     cam = camera.Camera(np.full((2, 2), 1000.0), np.zeros((2, 2)), np.eye(3), np.zeros(3))
     out = np.asarray(fn(np.zeros((2, 17, 2)), cam))
     np.testing.assert_allclose(out, 1007.0)
-    with pytest.raises(cli.UserError, match="holds a run of model 'flow'"):
-        cli.load_predictor(args, {"model": "flow"})
+    with pytest.raises(UserError, match="holds a run of model 'flow'"):
+        command.load_predictor(args, {"model": "flow"})
 
 
 def test_loader_options_reach_the_loader(cli, tmp_path):
@@ -241,12 +242,12 @@ def test_loader_options_reach_the_loader(cli, tmp_path):
 
     fixtures_datasets.write_h36m_fixture(tmp_path / "h36m")
     base = ["--dataset=h36m", f"--workdir={tmp_path}", f"--config.data.path={tmp_path / 'h36m'}"]
-    gt, config = cli.load_data(_args(cli, *base), None)
+    gt, config = command.load_data(_args(cli, *base), None)
     assert config.input_2d is None and config.split == ""
-    cpn, _ = cli.load_data(_args(cli, *base, "--config.data.input_2d=cpn"), None)
+    cpn, _ = command.load_data(_args(cli, *base, "--config.data.input_2d=cpn"), None)
     assert cpn["x2d"].shape == gt["x2d"].shape and not np.allclose(cpn["x2d"], gt["x2d"])
-    half, _ = cli.load_data(_args(cli, *base, "--config.data.subsample=2"), None)
+    half, _ = command.load_data(_args(cli, *base, "--config.data.subsample=2"), None)
     assert np.all(half["frame"] % 2 == 0) and len(half["frame"]) < len(gt["frame"])
-    train, _ = cli.load_data(_args(cli, *base, "--config.data.split=train"), None)
+    train, _ = command.load_data(_args(cli, *base, "--config.data.split=train"), None)
     assert set(np.unique(train["subject"])) == {"S1", "S5", "S6", "S7", "S8"}
     assert set(np.unique(gt["subject"])) == {"S9", "S11"}

@@ -1,0 +1,52 @@
+"""What `python train.py` runs: a model name (or a `package.module:TaskClass` spec), its config
+file and workdir -> `loop.fit` of its task.
+
+`default_config_file` says which config a model trains with by default (`configs/<model>.py`
+for a built-in model; a task class spec needs an explicit config); `train` builds the task
+(`registry.get_task`) and trains it in its workdir (default `workdirs/<model>`), where
+rerunning the same command resumes.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import ml_collections
+
+from epoch_jax.training import loop, registry
+
+DEFAULT_WORKDIR_ROOT = Path("workdirs")  # workdirs/<model>
+
+
+def default_config_file(
+    model: str | None, config_dir: str | os.PathLike, *, config_given: bool
+) -> Path | None:
+    """The default `--config` of `model`: `CONFIG_DIR/<model>.py` for a built-in model, None
+    for a task class spec. ValueError (in the command line's words) when `model` is missing
+    or unknown, or when no config is given and none exists."""
+    models = ", ".join(registry.available_models())
+    if not model:
+        raise ValueError(f"--model is required (one of {models})")
+    if registry.is_builtin(model):
+        default = Path(config_dir) / f"{model}.py"
+        if not default.exists() and not config_given:
+            raise ValueError(f"no default config {default} for --model={model}")
+        return default
+    if ":" not in model:
+        raise ValueError(
+            f"unknown --model={model}: choose one of {models} "
+            "(or a task class as package.module:TaskClass)"
+        )
+    if not config_given:
+        raise ValueError(f"--model={model} is not a built-in model: pass --config=<file.py>")
+    return None
+
+
+def train(model: str, workdir: str | os.PathLike | None, config: ml_collections.ConfigDict) -> Any:
+    """Train `model` with `config` in `workdir` (default `workdirs/<task name>`); the final
+    state (`loop.fit`)."""
+    task = registry.get_task(model)
+    workdir = Path(workdir) if workdir else DEFAULT_WORKDIR_ROOT / task.name
+    return loop.fit(task, config, workdir)
