@@ -2,7 +2,6 @@
 without the training loop."""
 
 import json
-import sys
 import types
 
 import chex
@@ -228,8 +227,7 @@ def test_load_data_keeps_the_2d_poses(monkeypatch, task):
 
     fake = types.ModuleType("epoch_jax.data.pipeline")
     fake.make_lifting_data = make_lifting_data
-    monkeypatch.setitem(sys.modules, "epoch_jax.data.pipeline", fake)
-    monkeypatch.setattr("epoch_jax.data.pipeline", fake, raising=False)
+    monkeypatch.setattr(flow_task, "pipeline", fake)  # the module the task loads through
     train, val = task.load_data(config)
     assert calls == [("synthetic", "train"), ("synthetic", "val")]
     assert set(train) == {"x2d"} and train["x2d"].dtype == np.float32

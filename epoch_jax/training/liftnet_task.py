@@ -314,7 +314,7 @@ class LiftNetTask:
             **terms,
             "grad_norm": optax.tree.norm(grads),
             # Batch monitors only; no PA-MPJPE here: batched SVDs inside the step can deadlock
-            # jaxlib 0.10's CPU runtime (evaluation.METRIC_CHUNK) and cost step time.
+            # jaxlib 0.10's CPU runtime (metrics.METRIC_CHUNK) and cost step time.
             "mpjpe_mm": jnp.mean(metrics.mpjpe(y_hat, y3d)),
             "n_mpjpe_mm": jnp.mean(metrics.n_mpjpe(y_hat, y3d, scale="frobenius")),
             # Share of poses whose rotated views stay in front of the camera (cycle.py).
