@@ -75,7 +75,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.data.rig = "auto"  # random cameras for synthetic, the H36M rig for mocap
     config.data.cameras_per_pose = 1  # random rig: cameras drawn per 3D pose
     # "gt": 2D rendered / labelled through the dataset's cameras; "regnet": the estimates of
-    # the RegNet run `regnet_workdir` on its own image set (data/regnet_inputs.py, the
+    # the RegNet run `regnet_workdir` on its own image set (epoch_jax/regnet_inputs.py, the
     # paper's "Pred" rows; the other data fields are then unused).
     config.data.input = "gt"
     config.data.regnet_workdir = ""
@@ -212,8 +212,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.eval_every = 2000
         config.train.ckpt_every = 2000
     elif arg == "pred":
-        # The paper's "Pred" setting: LiftNet on RegNet's 2D and cameras (data/regnet_inputs.py)
-        # from the RegNet run train.py writes by default; the default's other settings.
+        # The paper's "Pred" setting: LiftNet on RegNet's 2D and cameras
+        # (epoch_jax/regnet_inputs.py) from the RegNet run train.py writes by default; the
+        # default's other settings.
         config.data.input = "regnet"
         config.data.regnet_workdir = "workdirs/regnet"
     elif arg == "tiny":

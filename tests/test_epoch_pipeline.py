@@ -1,5 +1,5 @@
 """EPOCH's "Pred" path: LiftNet on RegNet's estimates (`--config.data.input=regnet`,
-`data.regnet_inputs`) and `evaluate.py --model=epoch|regnet` on an image dataset.
+`epoch_jax.regnet_inputs`) and `evaluate.py --model=epoch|regnet` on an image dataset.
 
 The runs are the tiny untrained ones of tests/test_end_to_end.py (`make_runs`): every check
 is a consistency check (frames, shapes, the same numbers through two paths), which an
@@ -18,9 +18,10 @@ import pytest
 from absl import flags
 from test_end_to_end import get_config, make_runs
 
-from epoch_jax import camera, end_to_end, losses
+from epoch_jax import camera, end_to_end, losses, regnet_inputs, run_files
 from epoch_jax.camera import Camera
-from epoch_jax.data import pipeline, regnet_inputs
+from epoch_jax.data import pipeline
+from epoch_jax.evaluation import command
 from epoch_jax.training import loop
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,7 +36,7 @@ def runs(tmp_path_factory):
 def val_inputs(runs):
     """The RegNet run's val split as LiftNet data, and the image data it came from."""
     data = regnet_inputs.lifting_data(runs["regnet"], "val", batch_size=16)
-    config = loop.read_run_config(runs["regnet"])["config"]["data"]
+    config = run_files.read_run_config(runs["regnet"])["config"]["data"]
     import ml_collections
 
     return data, pipeline.make_image_data(ml_collections.ConfigDict(config), "val")
@@ -94,7 +95,7 @@ def test_liftnet_trains_on_regnet_inputs(runs, tmp_path):
     records = [json.loads(line) for line in (tmp_path / "lift" / "metrics.jsonl").open()]
     val = [r for r in records if r.get("split") == "val"]
     assert val and np.isfinite(val[-1]["pa_mpjpe_mm"])
-    saved = loop.read_run_config(tmp_path / "lift")["config"]["data"]
+    saved = run_files.read_run_config(tmp_path / "lift")["config"]["data"]
     assert saved["input"] == "regnet" and saved["regnet_workdir"] == str(runs["regnet"])
 
 
@@ -120,7 +121,7 @@ def cli():
 
 def _evaluate(cli, *argv) -> dict:
     args = cli.parse_flags(["evaluate.py", *argv, "--noprogress"], flags.FlagValues())
-    paths = cli.run(args, out=io.StringIO())
+    paths = command.run(args, out=io.StringIO())
     return json.loads(Path(paths["json"]).read_text())
 
 
