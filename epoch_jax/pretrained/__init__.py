@@ -10,7 +10,7 @@ the command, the accuracy table).
 `read_liftnet()` returns the raw parameters and config; `epoch_jax.load_liftnet()` /
 `epoch_jax.lift(x2d, cam)` wrap them (`inference.py`). A missing or damaged file is an error
 naming it (`PretrainedModelError`), never a silently random model. `write_bundle` is the other
-direction (`python -m epoch_jax.pretrained.export`).
+direction (`python -m epoch_jax.export_pretrained`).
 """
 
 from __future__ import annotations

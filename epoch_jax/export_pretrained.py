@@ -1,6 +1,6 @@
 """Export a LiftNet training run as the bundled model.
 
-    python -m epoch_jax.pretrained.export WORKDIR [--out=epoch_jax/pretrained]
+    python -m epoch_jax.export_pretrained WORKDIR [--out=epoch_jax/pretrained]
         [--command="the training command"]
 
 Writes `liftnet.npz` (float16), `flow_prior.npz` (the prior the run trained with: its flow
@@ -70,7 +70,7 @@ def export(workdir: Path, out: Path, command: str = "") -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m epoch_jax.pretrained.export", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m epoch_jax.export_pretrained", description=__doc__)
     ap.add_argument("workdir", type=Path, help="a LiftNet run (train.py --model=liftnet)")
     ap.add_argument("--out", type=Path, default=pretrained.BUNDLE_DIR, help="bundle folder")
     ap.add_argument("--command", default="", help="the training command, for the manifest")
@@ -82,4 +82,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    cli.run_cli(main, sys.argv[1:], prog="python -m epoch_jax.pretrained.export")
+    cli.run_cli(main, sys.argv[1:], prog="python -m epoch_jax.export_pretrained")
