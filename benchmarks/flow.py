@@ -6,7 +6,7 @@
 Prints one JSON line:
 - `log_prob_poses_per_s`: `flows.log_prob` on a (4096, 34) batch, jitted, median of
   `--repeats` timed calls after a warm-up (`log_prob_compile_s`: the first call).
-- `train_step_ms`: `FlowTask.train_step` (forward, backward, AdamW) at batch 256, jitted with
+- `train_step_ms`: `flow_task.train_step` (forward, backward, AdamW) at batch 256, jitted with
   the state donated, median of `--repeats` calls (`train_step_compile_s`: the first call).
 - with `--train-cmu`: a flow trained on the `train` split of `../shared/data/cmu_mocap17_dev.npz`
   and evaluated on its `val` split (CMU subject 7). Each 3D frame is rendered through
@@ -77,10 +77,10 @@ def bench_log_prob(params, batch: int, repeats: int) -> dict:
     }
 
 
-def bench_train_step(task: FlowTask, config, state, batch: int, repeats: int) -> dict:
+def bench_train_step(train_step, config, state, batch: int, repeats: int) -> dict:
     rng = np.random.default_rng(0)
     x2d = {"x2d": (rng.normal(size=(batch, skeleton.NUM_JOINTS, 2)) * 100 + 500).astype("f4")}
-    step = jax.jit(task.train_step, donate_argnums=0)
+    step = jax.jit(train_step, donate_argnums=0)
     key = jax.random.key(config.seed)
     t0 = time.perf_counter()
     state, metrics = step(state, x2d, key)
@@ -122,8 +122,8 @@ def train_cmu(args, config) -> dict:
     drops = {"train": train_drops, "val": val_drops}
     config.train.steps = args.steps
     key = jax.random.key(config.seed)
-    state = task.init_state(config, key, train)
-    step = jax.jit(task.train_step, donate_argnums=0)
+    state, train_step = task.init_state(config, key, train)
+    step = jax.jit(train_step, donate_argnums=0)
     rng = np.random.default_rng(config.seed)
     n = train["x2d"].shape[0]
     bs = int(config.train.batch_size)
@@ -215,9 +215,9 @@ def main() -> None:
     task = FlowTask()
     rng = np.random.default_rng(0)
     fake = {"x2d": (rng.normal(size=(1024, skeleton.NUM_JOINTS, 2)) * 100 + 500).astype("f4")}
-    state = task.init_state(config, jax.random.key(config.seed), fake)
+    state, train_step = task.init_state(config, jax.random.key(config.seed), fake)
     out.update(bench_log_prob(task.flow_params(state), args.batch, args.repeats))
-    out.update(bench_train_step(task, config, state, args.train_batch, args.repeats))
+    out.update(bench_train_step(train_step, config, state, args.train_batch, args.repeats))
     if args.train_cmu:
         if not CMU_PATH.is_file():
             raise SystemExit(f"--train-cmu: {CMU_PATH} not found")

@@ -7,7 +7,7 @@ One JSON line per figure (stdout and `OUT/gpu_suite.jsonl`), then a summary tabl
 `OUT/gpu_suite_summary.md`); `--out` defaults to `$OUT`, else `gpu_suite_out/`. Each figure
 states its compile time apart from its speed. The parts (`--parts`, in this order):
 
-- `step`: `LiftNetTask.train_step` at the paper's sizes (`benchmarks/liftnet_step.py`'s
+- `step`: `liftnet_task.train_step` at the paper's sizes (`benchmarks/liftnet_step.py`'s
   `build`: LiftNet 52 -> 1024, 3 blocks, a frozen random 8 x 512 Glow, AdamW) at batch 256 and
   2048, epoch_jax float32 and bfloat16, against the PyTorch reference
   (`../shared/benchmarks/torch_liftnet_step.py`, eager and `torch.compile`) on the same device
@@ -385,13 +385,13 @@ def _jax_impl(bench, batch: int, dtype: str, sizes: dict) -> tuple[dict, float]:
     import jax
     import numpy as np
 
-    task, state, data = bench.build(
+    train_step, state, data = bench.build(
         batch, dtype, sizes["dim_l"], flow_steps=sizes["flow_steps"],
         flow_hidden=sizes["flow_hidden"],
     )  # fmt: skip
     key = jax.random.key(1)
     t0 = time.perf_counter()
-    step = jax.jit(task.train_step, donate_argnums=0).lower(state, data, key).compile()
+    step = jax.jit(train_step, donate_argnums=0).lower(state, data, key).compile()
     compile_s = time.perf_counter() - t0
     holder = {"state": state}
 
@@ -502,14 +502,14 @@ def _report_step(report: Report, impls: dict, flops: dict, batch: int, sizes: di
 
 def part_lift(report: Report, args, sizes: dict, budget: Budget, peaks) -> None:
     bench = _load("liftnet_step")
-    task, state, data = bench.build(
+    train_step, state, data = bench.build(
         256 if sizes["dim_l"] == 1024 else 8, "float32", sizes["dim_l"],
         flow_steps=sizes["flow_steps"], flow_hidden=sizes["flow_hidden"],
     )  # fmt: skip
     for n in sizes["lift_batches"]:
         for dtype in ("float32", "bfloat16"):
             try:
-                res = bench.lift_throughput(task, state, data, n, dtype=dtype)
+                res = bench.lift_throughput(train_step, state, data, n, dtype=dtype)
                 target = TARGETS["lift_poses_per_s"] if dtype == "float32" else None
                 report.add({
                     "figure": "lift", "dim_l": sizes["dim_l"], **res,
@@ -538,7 +538,7 @@ def _bf16_config(bench, sizes: dict, data_path: Path | None):
 def _train(config, parts: dict, dtype: str, seed: int) -> dict:
     """`config.train.steps` steps of LiftNet in `dtype` from `seed`, as `training.loop.fit`
     trains (its keys: the init and step keys split from `config.seed`; its batches:
-    `EpochIterator(train, batch_size, seed)`; the task's own jitted `train_step`), on the
+    `EpochIterator(train, batch_size, seed)`; the task's own pure step, jitted), on the
     data, flow prior and bone prior of `parts` (made once, so that only the dtype differs).
     Returns every step's loss, the val metrics (`LiftNetTask.evaluate`: the lifts computed in
     the training dtype, as the training loop's validation does), the wall time, the task and
@@ -555,12 +555,14 @@ def _train(config, parts: dict, dtype: str, seed: int) -> dict:
     config.dtype, config.seed = dtype, seed
     init_key, step_key = jax.random.split(jax.random.key(seed))
     k_init, _ = jax.random.split(init_key)  # LiftNetTask.init_state's split
-    task = liftnet_task.LiftNetTask()  # a fresh task: its jitted step traces this dtype
+    task = liftnet_task.LiftNetTask()
     t0 = time.perf_counter()
     # The step donates its state: each run gets its own copy of the shared priors.
     own = lambda tree: jax.tree.map(lambda a: jnp.array(a, copy=True), tree)
-    state = task.make_state(config, k_init, own(parts["prior"]), own(parts["bone_prior"]))
-    step = jax.jit(task.train_step, donate_argnums=0)
+    state, train_step = task.make_state(
+        config, k_init, own(parts["prior"]), own(parts["bone_prior"])
+    )
+    step = jax.jit(train_step, donate_argnums=0)  # the step of this dtype's network
     batches = EpochIterator(parts["train"], int(config.train.batch_size), seed=seed)
     losses = []
     for batch in itertools.islice(batches, int(config.train.steps)):

@@ -417,7 +417,8 @@ def _abstract_state(config_path: str):
     task = flow_task.FlowTask()
     train, _ = task.load_data(config)
     init_key, _ = jax.random.split(jax.random.key(config.seed))
-    return checkpoints.abstract_like(task.init_state(config, init_key, train))
+    state, _ = task.init_state(config, init_key, train)
+    return checkpoints.abstract_like(state)
 
 
 def compare_runs(reference: Path, workdir: Path, config_path: str | os.PathLike) -> list[str]:

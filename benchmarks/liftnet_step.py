@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/liftnet_step.py --batch=256 --steps=20 [--dtype=float32]
 
-Times `LiftNetTask.train_step` (the cycle with its two lifts, the six losses, backward and
+Times `liftnet_task.train_step` (the cycle with its two lifts, the six losses, backward and
 AdamW; jitted once with the state donated) at the PyTorch reference's sizes: the lifter
 52 -> 1024 with 3 residual blocks and a 17-wide head, a frozen Glow prior of 8 steps with
 512-wide couplings over 34 values, batch 256, AdamW on the lifter only. Inputs are synthetic
@@ -83,7 +83,8 @@ def build(
     flow_steps: int = REF_FLOW_STEPS,
     flow_hidden: int = REF_FLOW_HIDDEN,
 ):
-    """(task, state, batch) at the reference's sizes."""
+    """(step, state, batch) at the reference's sizes: `step` is the task's pure train step
+    with the network and settings bound (`step.args`, `liftnet_task.train_step`)."""
     config = load_config()
     config.dtype = dtype
     config.model.dim_l = dim_l
@@ -99,9 +100,9 @@ def build(
     k_flow, k_net = jax.random.split(key)
     flow = flows.init(k_flow, 2 * skeleton.NUM_JOINTS, flow_steps, flow_hidden)
     prior = flows.make_prior(flow, low=0.0, span=1.0)  # a random, frozen flow, as the reference
-    task = liftnet_task.LiftNetTask()
-    state = task.make_state(config, k_net, prior, jnp.asarray(skeleton.BONE_RATIO_PRIOR))
-    return task, state, jax.device_put(data)
+    bone_prior = jnp.asarray(skeleton.BONE_RATIO_PRIOR)
+    state, step = liftnet_task.LiftNetTask.make_state(config, k_net, prior, bone_prior)
+    return step, state, jax.device_put(data)
 
 
 def timed_steps(step, state, batch, key, warmup: int, steps: int):
@@ -164,7 +165,7 @@ def _inference_dtype_module():
     return module
 
 
-def lift_throughput(task, state, batch, n: int, dtype: str = "float32") -> dict:
+def lift_throughput(step, state, batch, n: int, dtype: str = "float32") -> dict:
     """`epoch_jax.lift` on n poses (the training batch's poses and cameras, tiled).
 
     `dtype`: the lifter's compute dtype; 'float32' is the library's inference, 'bfloat16' the
@@ -172,11 +173,12 @@ def lift_throughput(task, state, batch, n: int, dtype: str = "float32") -> dict:
     """
     from epoch_jax import inference
 
+    model, _ = step.args
     params = inference.LiftNetParams(
         state.params,
         {
-            **{k: getattr(task.model, k) for k in inference.MODEL_FIELDS},
-            "camera_model": task.model.camera_model,
+            **{k: getattr(model, k) for k in inference.MODEL_FIELDS},
+            "camera_model": model.camera_model,
         },
     )
     if dtype != "float32":
@@ -193,14 +195,15 @@ def lift_throughput(task, state, batch, n: int, dtype: str = "float32") -> dict:
             "compile_s": round(compile_s, 3), "dtype": dtype}  # fmt: skip
 
 
-def breakdown(task, state, batch, args) -> tuple[dict, dict]:
+def breakdown(step, state, batch, args) -> tuple[dict, dict]:
     """The step's parts timed alone (module docstring, `--breakdown`)."""
     from epoch_jax import losses
 
     n, dim = args.batch, args.dim_l
     angle = jnp.full((n,), 1.0, jnp.float32)
-    loss_grad = jax.jit(jax.grad(lambda p: task.loss(p, state.extra, batch, angle)[0]))
-    model = task.model
+    model, settings = step.args
+    loss = lambda p: liftnet_task.loss(model, settings, p, state.extra, batch, angle)[0]
+    loss_grad = jax.jit(jax.grad(loss))
 
     def mlp_chain(params, feats):
         apply = lambda f: model.apply({"params": params}, f, method=model.outputs)
@@ -214,7 +217,7 @@ def breakdown(task, state, batch, args) -> tuple[dict, dict]:
     grads = jax.tree.map(jnp.ones_like, state.params)
     optimizer = jax.jit(lambda st, g: st.apply_gradients(grads=g))
     parts = {
-        "step": _time_ms(jax.jit(task.train_step), state, batch, jax.random.key(1)),
+        "step": _time_ms(jax.jit(step), state, batch, jax.random.key(1)),
         "loss_grad": _time_ms(loss_grad, state.params),
         "lifter_mlp_grad": _time_ms(jax.jit(jax.grad(mlp_chain)), state.params, feats),
         "flow_grad": _time_ms(flow_grad, batch["x2d"]),
@@ -249,11 +252,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--lift-batch", type=int, default=0, help="also time lift() at this batch")
     args = ap.parse_args(argv)
 
-    task, state, batch = build(
+    train_step, state, batch = build(
         args.batch, args.dtype, args.dim_l, flow_steps=args.flow_steps, flow_hidden=args.flow_hidden
     )
     key = jax.random.key(1)
-    step = jax.jit(task.train_step, donate_argnums=0)
+    step = jax.jit(train_step, donate_argnums=0)
     t0 = time.perf_counter()
     compiled = step.lower(state, batch, key).compile()
     compile_s = time.perf_counter() - t0
@@ -265,7 +268,7 @@ def main(argv=None) -> dict:
         "framework": "jax",
         "batch": args.batch,
         "dim_l": args.dim_l,
-        "dtype": jnp.dtype(task.model.dtype).name,
+        "dtype": jnp.dtype(train_step.args[0].dtype).name,
         "samples_per_s": round(args.steps * args.batch / dt, 2),
         "ms_per_step": round(1000.0 * dt / args.steps, 3),
         "compile_s": round(compile_s, 3),
@@ -281,9 +284,9 @@ def main(argv=None) -> dict:
     if not np.isfinite(loss):
         raise FloatingPointError(f"non-finite loss {loss}")
     if args.breakdown:
-        result["breakdown_ms"], result["matmul_gflops"] = breakdown(task, state, batch, args)
+        result["breakdown_ms"], result["matmul_gflops"] = breakdown(train_step, state, batch, args)
     if args.lift_batch > 0:
-        result["lift"] = lift_throughput(task, state, batch, args.lift_batch)
+        result["lift"] = lift_throughput(train_step, state, batch, args.lift_batch)
     print(json.dumps(result))
     return result
 

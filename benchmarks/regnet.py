@@ -4,7 +4,7 @@
     python benchmarks/regnet.py throughput --batch 256 --dtype bfloat16   # on a GPU
     python benchmarks/regnet.py train --steps 600          # the default config (tiny ResNet)
 
-`throughput`: images/s of one full RegNet training step (`RegNetTask.train_step`: encoder and
+`throughput`: images/s of one full RegNet training step (`regnet_task.train_step`: encoder and
 decoder forward and backward with BatchNorm in train mode, decoding, L_RLE with its flow,
 L_bone, L_limbs, L_NF through a Glow prior of the default size, the AdamW update), with the
 `paper` config's ResNet-50 on a batch of synthetic 224 x 224 crops. Random weights and an
@@ -63,10 +63,10 @@ def throughput(args) -> dict:
     prior = flows.make_prior(flows.init(k_prior), low=0.0, span=1.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the random-init warning: expected here
-        state = task.make_state(config, k_net, k_rle, prior)
+        state, train_step = task.make_state(config, k_net, k_rle, prior)
     batch = jax.device_put(batch)
     key = jax.random.key(1)
-    step = jax.jit(task.train_step, donate_argnums=0)
+    step = jax.jit(train_step, donate_argnums=0)
     t0 = time.perf_counter()
     state, metrics = step(state, batch, key)
     jax.block_until_ready(metrics)

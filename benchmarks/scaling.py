@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/scaling.py                        # 1, 2, 4, 8 fake CPU devices
     .venv/bin/python benchmarks/scaling.py --platform=gpu --devices 1 2 4 8   # real GPUs
 
-The step is `LiftNetTask.train_step` at the PyTorch reference's sizes (`build` of
+The step is `liftnet_task.train_step` at the PyTorch reference's sizes (`build` of
 benchmarks/liftnet_step.py: lifter 52 -> 1024 with 3 residual blocks, a frozen random Glow
 prior of 8 x 512, AdamW), jitted by `training.sharding.DataParallel` exactly as `fit` does
 (batch split over a `data` mesh, state replicated, donated), at a fixed *global* batch
@@ -53,7 +53,7 @@ def worker(args) -> dict:
     from epoch_jax.training import sharding
 
     bench = _liftnet_step_module()
-    task, state, batch = bench.build(args.batch, args.dtype, args.dim_l)
+    train_step, state, batch = bench.build(args.batch, args.dtype, args.dim_l)
     batch = jax.device_get(batch)  # host rows, as the loop's iterator gives them
     (num_devices,) = args.devices  # the parent passes one count per worker
     parallel = ml_collections.ConfigDict({"num_devices": num_devices})
@@ -64,7 +64,7 @@ def worker(args) -> dict:
     key = dp.replicate(jax.random.key(1))
 
     t0 = time.perf_counter()
-    step = dp.jit_train_step(task.train_step, state).lower(state, batch, key).compile()
+    step = dp.jit_train_step(train_step, state).lower(state, batch, key).compile()
     compile_s = time.perf_counter() - t0
     state, loss, timing = bench.timed_steps(step, state, batch, key, args.warmup, args.steps)
     dt = timing["seconds"]
@@ -81,7 +81,7 @@ def worker(args) -> dict:
         "compile_s": round(compile_s, 3),
         "steps": args.steps,
         "final_loss": round(loss, 5),
-        "dtype": str(np.dtype(task.model.dtype)),
+        "dtype": str(np.dtype(train_step.args[0].dtype)),  # the bound network's
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
         "cpu_cores": os.cpu_count() or 1,
         "jax": jax.__version__,

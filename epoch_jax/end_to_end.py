@@ -418,7 +418,7 @@ def regnet_from_crops(crops, boxes, image_sizes, params: RegNetParams) -> RegNet
       image_sizes: (B, 2) the full images' (W, H) px.
       params: from `load_regnet`.
 
-    As training evaluates (`regnet_task.RegNetTask.predict`): Psi from the full image size
+    As training evaluates (`regnet_task.predict`): Psi from the full image size
     and the box, the network on the ImageNet-normalised crop, `models.regnet.decode`; then
     x2d in full-image px (`crop_to_full_px`) and the camera as `full_image_camera`.
     `confidence` = 1 - mean over (u, v) of sigma_hat, RLE's predicted scale of the 2D error

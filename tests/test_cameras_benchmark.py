@@ -49,7 +49,7 @@ def npz(tmp_path_factory):
 def run(tmp_path_factory):
     """A tiny LiftNet run (configs/liftnet.py:tiny), one checkpoint, untrained."""
     config = _load(REPO / "configs" / "liftnet.py", "liftnet_config").get_config("tiny")
-    state = LiftNetTask().make_state(config, jax.random.key(0), None, None)
+    state, _ = LiftNetTask().make_state(config, jax.random.key(0), None, None)
     workdir = tmp_path_factory.mktemp("cam_bench_run")
     loop.write_run_config(workdir, "liftnet", config)
     with checkpoints.Checkpointer(workdir / checkpoints.CHECKPOINT_DIR) as ckpt:

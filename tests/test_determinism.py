@@ -87,7 +87,7 @@ def _prior(workdir: Path) -> dict:
 
 def test_training_twice_gives_the_same_bits(tmp_path):
     runs = []
-    task = flow_task.FlowTask()  # one task: its jitted eval and sampling compile once
+    task = flow_task.FlowTask()
     for name in ("a", "b"):
         state = loop.fit(task, _flow_config(), tmp_path / name)
         runs.append((state, _records(tmp_path / name), _prior(tmp_path / name)))
@@ -102,5 +102,5 @@ def test_training_twice_gives_the_same_bits(tmp_path):
     config = _flow_config(seed=1)
     train, _ = task.load_data(config)
     init_key, _ = jax.random.split(jax.random.key(config.seed))
-    other = task.init_state(config, init_key, train)
+    other, _ = task.init_state(config, init_key, train)
     assert not _same_bits(other.params, state_a.params)

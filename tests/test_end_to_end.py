@@ -8,6 +8,7 @@ alone takes ~9 s for the tiny RegNet on 2 cores. Every check here is a consisten
 untrained network serves as well as a trained one.
 """
 
+import functools
 import importlib.util
 import json
 import shutil
@@ -26,7 +27,7 @@ from epoch_jax.camera import Camera
 from epoch_jax.data import cameras, render, synthetic, synthetic_images
 from epoch_jax.data import images as image_data
 from epoch_jax.models import regnet
-from epoch_jax.training import checkpoints, loop
+from epoch_jax.training import checkpoints, loop, regnet_task
 from epoch_jax.training.liftnet_task import LiftNetTask
 from epoch_jax.training.regnet_task import RegNetTask
 
@@ -54,7 +55,7 @@ def _save_run(workdir: Path, model: str, config, states: dict) -> None:
 def make_liftnet_run(workdir: Path) -> Path:
     """A tiny untrained LiftNet run (`configs/liftnet.py:tiny`, step 1) at `workdir`."""
     lift_config = get_config("liftnet", "tiny")
-    lift_state = LiftNetTask().make_state(lift_config, jax.random.key(2), None, None)
+    lift_state, _ = LiftNetTask().make_state(lift_config, jax.random.key(2), None, None)
     _save_run(workdir, "liftnet", lift_config, {1: jax.tree.map(jnp.asarray, lift_state)})
     return workdir
 
@@ -62,7 +63,8 @@ def make_liftnet_run(workdir: Path) -> Path:
 def make_runs(base: Path) -> dict:
     """A tiny RegNet run (checkpoints at steps 1 and 2, different parameters; the quick
     stand-in flow prior in its state, as `configs/regnet.py` gives) and a tiny LiftNet run
-    (step 1) under `base`. Returns their workdirs, RegNet's task and both saved states."""
+    (step 1) under `base`. Returns their workdirs, RegNet's task and config and both saved
+    states."""
     reg_config = get_config("regnet", "tiny")
     assert int(reg_config.data.crop_size) == CROP
     task = RegNetTask()
@@ -75,7 +77,7 @@ def make_runs(base: Path) -> dict:
     )
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*RANDOMLY INITIALISED")
-        state = task.make_state(reg_config, k_net, k_rle, prior)
+        state, _ = task.make_state(reg_config, k_net, k_rle, prior)
     # As `fit` (dp.put_state): every leaf a device array.
     state1 = jax.tree.map(jnp.asarray, state)
     # Step 2: other decoder weights, so that the 2D depends on the image and the steps differ.
@@ -91,6 +93,7 @@ def make_runs(base: Path) -> dict:
         "regnet": base / "regnet",
         "liftnet": base / "liftnet",
         "task": task,
+        "config": reg_config,
         "states": {1: state1, 2: state2},
     }
 
@@ -347,10 +350,12 @@ def test_regnet_estimate_equals_the_training_task_predict(runs, params, results)
     """The task's eval-mode `predict` on the same crops (what training evaluates) gives the
     same 2D, 3D, camera and sigma as inference."""
     (images, boxes, sizes), out, _ = results
-    task, state = runs["task"], runs["states"][2]
+    config, state = runs["config"], runs["states"][2]
     crops = end_to_end.crop_images(images, boxes, CROP)
     batch = {"image": crops, "box": boxes, "image_size": sizes, "x2d": np.zeros((2, 17, 2))}
-    pred, per = jax.jit(task.predict)(state, batch)  # jitted: 1 s, eagerly 5 s
+    model, settings = regnet_task.make_model(config), regnet_task.Settings.from_config(config)
+    predict = functools.partial(regnet_task.predict, model, settings)
+    pred, per = jax.jit(predict)(state, batch)  # jitted: 1 s, eagerly 5 s
     full = imaging.crop_to_full_px(per["pred_crop_px"], boxes, CROP)
     np.testing.assert_allclose(out.x2d, full, atol=1e-3)
     np.testing.assert_allclose(out.regnet_pose, pred.y_hat, rtol=1e-5, atol=1e-2)

@@ -205,7 +205,8 @@ class _TinyTask:
 
         from epoch_jax.training.state import TrainState
 
-        return TrainState.create(apply_fn=None, params={"w": jnp.zeros(1)}, tx=optax.sgd(0.1))
+        state = TrainState.create(apply_fn=None, params={"w": jnp.zeros(1)}, tx=optax.sgd(0.1))
+        return state, self.train_step
 
     def train_step(self, state, batch, key):
         import jax

@@ -71,8 +71,9 @@ def trained(task, config, data):
     """The initial state and the state after 30 jitted train steps, with their metrics."""
     train, _ = data
     key = jax.random.key(config.seed)
-    state0 = task.init_state(config, key, train)
-    step = jax.jit(task.train_step)
+    state0, train_step = task.init_state(config, key, train)
+    assert train_step is flow_task.train_step  # the flow's step needs nothing bound
+    step = jax.jit(train_step)
     rng = np.random.default_rng(0)
     state, metrics = state0, []
     for _ in range(30):
@@ -124,7 +125,7 @@ def test_init_state_holds_trainable_params_and_fixed_permutations(trained, confi
 
 
 def test_init_state_is_deterministic_given_the_key(task, config, data, trained):
-    again = task.init_state(config, jax.random.key(config.seed), data[0])
+    again, _ = task.init_state(config, jax.random.key(config.seed), data[0])
     chex.assert_trees_all_equal(again.params, trained["state0"].params)
     chex.assert_trees_all_equal(again.extra, trained["state0"].extra)
 

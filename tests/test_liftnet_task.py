@@ -1,5 +1,6 @@
 """LiftNet training (epoch_jax/training/liftnet_task.py), its config and inference."""
 
+import functools
 import importlib.util
 import json
 from pathlib import Path
@@ -82,7 +83,8 @@ def test_fit_logs_every_term_and_evaluates(run):
 
 def test_evaluate_matches_metrics_on_predictions(run):
     task, config, state, _, val = run
-    pred = task.predict_dataset(state, val, 48)  # two padded batches
+    model = liftnet_task.make_model(config)
+    pred = task.predict_dataset(model, state, val, 48)  # two padded batches
     chex.assert_shape(pred, val["y3d"].shape)
     # The lift reproduces its 2D input through the dataset's cameras.
     np.testing.assert_allclose(camera.project(pred, val["cam"]), val["x2d"], atol=0.05)
@@ -94,12 +96,13 @@ def test_evaluate_matches_metrics_on_predictions(run):
 
 
 def test_load_liftnet_and_lift(run):
-    task, config, state, workdir, val = run
+    _, config, state, workdir, val = run
     params, meta = inference.load_liftnet(workdir)
     assert meta["step"] == config.train.steps
     assert meta["model_config"]["dim_l"] == config.model.dim_l
     x2d, cam = val["x2d"][:5], jax.tree.map(lambda a: a[:5], val["cam"])
-    expected = jax.jit(task.predict)(state.params, x2d, cam)
+    model = liftnet_task.make_model(config)
+    expected = jax.jit(functools.partial(liftnet_task.predict, model))(state.params, x2d, cam)
     lift = jax.jit(inference.lift)  # the params are traced arguments
     np.testing.assert_allclose(lift(x2d, cam, params), expected, rtol=1e-5, atol=1e-2)
     # Leading dimensions and vmap.
@@ -132,9 +135,12 @@ def test_step_variants_trace_once(run):
     config.flow.quick_steps = 0
     config.loss.w_nf = 0.0
     task = liftnet_task.LiftNetTask()
-    state = task.init_state(config, jax.random.key(0), data)
+    state, train_step = task.init_state(config, jax.random.key(0), data)
+    assert train_step.func is liftnet_task.train_step
     chex.clear_trace_counter()
-    step = jax.jit(chex.assert_max_traces(task.train_step, n=1))
+    # The module's step, counted, with the network and settings the task bound.
+    counted = chex.assert_max_traces(liftnet_task.train_step, n=1)
+    step = jax.jit(functools.partial(counted, *train_step.args))
     for i in range(2):
         batch = jax.tree.map(lambda a, i=i: a[16 * i : 16 * (i + 1)], data)
         state, metrics = step(state, batch, jax.random.key(i))
@@ -221,14 +227,18 @@ def test_paper_formulations_train(run):
     config.flow.quick_steps = 0
     config.loss.w_nf = 0.0
     task = liftnet_task.LiftNetTask()
-    state = task.init_state(config, jax.random.key(0), data)
-    assert task.settings.second_lift_root == "estimate" and task.settings.limbs == "paper"
+    state, train_step = task.init_state(config, jax.random.key(0), data)
+    # The step is the module's pure function with the config's network and settings bound.
+    assert train_step.func is liftnet_task.train_step
+    model, settings = train_step.args
+    assert model == liftnet_task.make_model(config)
+    assert settings.second_lift_root == "estimate" and settings.limbs == "paper"
     batch = jax.tree.map(lambda a: a[:16], data)
-    state, metrics = jax.jit(task.train_step)(state, batch, jax.random.key(0))
+    state, metrics = jax.jit(train_step)(state, batch, jax.random.key(0))
     chex.assert_tree_all_finite(metrics)
     # A free first lift starts about a metre from the camera (a near-zero head output), far
     # from the bone-length size of the synthetic people, several metres away.
-    depth = task.model.apply({"params": state.params}, batch["x2d"], batch["cam"])
+    depth = model.apply({"params": state.params}, batch["x2d"], batch["cam"])
     config.model.scale = "bone"
     bone = liftnet_task.make_model(config).apply(
         {"params": state.params}, batch["x2d"], batch["cam"]

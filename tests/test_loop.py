@@ -43,9 +43,10 @@ class LinearTask:
         params = {"w": 0.1 * jax.random.normal(key, (3, 1)), "b": jnp.zeros(1)}
         # Python-int step and weak-typed extras on purpose: the loop must make them match a
         # restored state.
-        return TrainState.create(
+        state = TrainState.create(
             apply_fn=None, params=params, tx=optax.sgd(config.lr, momentum=0.9), extra=0.0
         )
+        return state, self.train_step
 
     def train_step(self, state, batch, key):
         noise = 0.01 * jax.random.normal(jax.random.fold_in(key, state.step), batch["y"].shape)
@@ -239,6 +240,16 @@ def test_step_that_changes_the_state_signature_is_rejected(tmp_path):
         ValueError, match=r"(?s)keep every state leaf.*\.extra: .*float32.*bfloat16"
     ):
         loop.fit(_DtypeChangingTask(), _config(), tmp_path)
+
+
+class _StateOnlyTask(LinearTask):
+    def init_state(self, config, key, train):
+        return super().init_state(config, key, train)[0]  # the protocol before (state, step)
+
+
+def test_init_state_must_return_the_state_and_its_step(tmp_path):
+    with pytest.raises(TypeError, match=r"_StateOnlyTask.init_state must return \(state, step\)"):
+        loop.fit(_StateOnlyTask(), _config(), tmp_path)
 
 
 def test_compute_dtype_policy():

@@ -61,12 +61,13 @@ class BatchNormTask:
         model = _MLP()
         variables = model.init(key, train["x"][:2], train=False)
         tx = self.tx or optax.sgd(config.lr, momentum=0.9)
-        return TrainState.create(
+        state = TrainState.create(
             apply_fn=model.apply,
             params=variables["params"],
             tx=tx,
             batch_stats=variables["batch_stats"],
         )
+        return state, self.train_step
 
     def train_step(self, state, batch, key):
         noise = 0.05 * jax.random.normal(jax.random.fold_in(key, state.step), batch["y"].shape)
@@ -149,13 +150,13 @@ def compare_steps(task, config, num_devices=NUM_DEVICES):
     """One train step of `task` (its gradients captured) jitted on one device and sharded
     over `num_devices`: returns ((state, metrics) single, (state, metrics) sharded, batch)."""
     train, _ = task.load_data(config)
-    state = task.init_state(config, jax.random.key(config.seed), train)
+    state, train_step = task.init_state(config, jax.random.key(config.seed), train)
     tx = grad_capture()
     state = state.replace(tx=tx, opt_state=tx.init(state.params))
     batch = EpochIterator(train, config.train.batch_size, seed=config.seed).batch(0)
     key = jax.random.key(7)
 
-    single = jax.jit(task.train_step)(state, batch, key)
+    single = jax.jit(train_step)(state, batch, key)
 
     parallel = sharding.default_parallel_config()
     parallel.num_devices = num_devices
@@ -165,7 +166,7 @@ def compare_steps(task, config, num_devices=NUM_DEVICES):
         shards = leaf.addressable_shards
         assert len(shards) == num_devices
         assert {s.data.shape[0] for s in shards} == {leaf.shape[0] // num_devices}
-    step = dp.jit_train_step(task.train_step, dp.put_state(state), donate=False)
+    step = dp.jit_train_step(train_step, dp.put_state(state), donate=False)
     sharded = step(dp.put_state(state), sharded_batch, dp.replicate(key))
     return single, sharded, batch
 
@@ -313,7 +314,7 @@ def test_sharded_run_checkpoints_restore_on_one_device(tmp_path):
 
     # Restore onto a state on one device (what `load_liftnet`-style inference does).
     train, _ = task.load_data(config)
-    fresh = task.init_state(config, jax.random.key(0), train)
+    fresh, _ = task.init_state(config, jax.random.key(0), train)
     device = jax.local_devices()[0]
     fresh = jax.device_put(fresh, device)
     with checkpoints.Checkpointer(tmp_path / "checkpoints") as ckpt:

@@ -16,7 +16,8 @@ training objective, comparable with the train loss).
 
 State: `training.state.TrainState` with `params` = the trainable flow parameters and
 `extra = {"perms": the fixed LU permutations (int32), "noise_std": float32 scalar}`;
-`FlowTask.flow_params(state)` gives the full `flows` parameter pytree.
+`FlowTask.flow_params(state)` gives the full `flows` parameter pytree. The step,
+`train_step(state, batch, key)`, needs nothing else (the parameters fix the flow's shape).
 """
 
 from __future__ import annotations
@@ -103,14 +104,31 @@ def _nll_pair(params, x2d, noise_std, key, index):
     return -flows.log_prob(params, x), -flows.log_prob(params, noisy)
 
 
+# Jitted once per process (not per task): evaluation and the samples PNG.
+_jit_nll_pair = jax.jit(_nll_pair)
+_jit_sample = jax.jit(flows.sample, static_argnums=2)
+
+
+def train_step(state: TrainState, batch: dict, key: jax.Array):
+    """One maximum-likelihood step on noisy normalised poses. Metrics: loss = mean NLL
+    (nats per pose), grad_norm (before clipping)."""
+    key = jax.random.fold_in(key, state.step)
+    x = flows.pose_inputs(batch["x2d"])
+    x = x + state.extra["noise_std"] * jax.random.normal(key, x.shape, x.dtype)
+    perms = state.extra["perms"]
+
+    def loss_fn(trainable):
+        return -jnp.mean(flows.log_prob(flows.merge_trainable(trainable, perms), x))
+
+    loss, grads = jax.value_and_grad(loss_fn)(state.params)
+    state = state.apply_gradients(grads=grads)
+    return state, {"loss": loss, "grad_norm": optax.tree.norm(grads)}
+
+
 class FlowTask:
-    """The flow prior as a `training.task.Task`."""
+    """The flow prior as a `training.task.Task` (stateless)."""
 
     name = "flow"
-
-    def __init__(self):
-        self._nll_pair = jax.jit(_nll_pair)
-        self._sample = jax.jit(flows.sample, static_argnums=2)
 
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
@@ -132,10 +150,9 @@ class FlowTask:
         """The full `flows` parameter pytree of a state (trainable + fixed permutations)."""
         return flows.merge_trainable(state.params, state.extra["perms"])
 
-    def init_state(
-        self, config: ml_collections.ConfigDict, key: jax.Array, train: dict
-    ) -> TrainState:
-        """Fresh flow, ActNorm initialised on up to `config.flow.init_batch` noisy train poses."""
+    def init_state(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
+        """(state, `train_step`): a fresh flow, ActNorm initialised on up to
+        `config.flow.init_batch` noisy train poses."""
         fc = config.flow
         k_init, k_pick, k_noise = jax.random.split(key, 3)
         params = flows.init(k_init, int(fc.dim), int(fc.num_steps), int(fc.hidden))
@@ -148,28 +165,13 @@ class FlowTask:
         x = x + float(fc.noise_std) * jax.random.normal(k_noise, x.shape, x.dtype)
         params = flows.data_init(params, x)
         trainable, perms = flows.split_trainable(params)
-        return TrainState.create(
+        state = TrainState.create(
             apply_fn=None,
             params=trainable,
             tx=make_optimizer(config),
             extra={"perms": perms, "noise_std": jnp.float32(fc.noise_std)},
         )
-
-    # ------------------------------------------------------------------ step
-    def train_step(self, state: TrainState, batch: dict, key: jax.Array):
-        """One maximum-likelihood step on noisy normalised poses. Metrics: loss = mean NLL
-        (nats per pose), grad_norm (before clipping)."""
-        key = jax.random.fold_in(key, state.step)
-        x = flows.pose_inputs(batch["x2d"])
-        x = x + state.extra["noise_std"] * jax.random.normal(key, x.shape, x.dtype)
-        perms = state.extra["perms"]
-
-        def loss_fn(trainable):
-            return -jnp.mean(flows.log_prob(flows.merge_trainable(trainable, perms), x))
-
-        loss, grads = jax.value_and_grad(loss_fn)(state.params)
-        state = state.apply_gradients(grads=grads)
-        return state, {"loss": loss, "grad_norm": optax.tree.norm(grads)}
+        return state, train_step
 
     # ------------------------------------------------------------------ eval
     def _nll(self, state: TrainState, x2d: np.ndarray, batch_size: int):
@@ -186,7 +188,7 @@ class FlowTask:
             if m < batch_size:  # pad with copies so the jitted function compiles once
                 chunk = np.concatenate([chunk, np.repeat(chunk[:1], batch_size - m, 0)])
             index = np.arange(i, i + batch_size, dtype=np.int32)
-            c, z = self._nll_pair(params, chunk, noise_std, key, index)
+            c, z = _jit_nll_pair(params, chunk, noise_std, key, index)
             clean.append(np.asarray(c)[:m])
             noisy.append(np.asarray(z)[:m])
         return np.concatenate(clean), np.concatenate(noisy)
@@ -217,7 +219,7 @@ class FlowTask:
 
         n = int(config.prior.num_samples_png)
         key = jax.random.fold_in(jax.random.key(int(config.seed)), 1)
-        sampled = np.asarray(self._sample(prior["params"], key, n))
+        sampled = np.asarray(_jit_sample(prior["params"], key, n))
         real_set = np.asarray((val if val is not None else train)["x2d"])
         pick = np.linspace(0, real_set.shape[0] - 1, n).astype(int)
         real = np.asarray(flows.pose_inputs(real_set[pick])).reshape(n, -1, 2)
@@ -291,8 +293,8 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
     )
     task = FlowTask()
     k_init, k_step, k_batch = jax.random.split(key, 3)
-    state = task.init_state(cfg, k_init, {"x2d": x2d})
-    step = jax.jit(task.train_step)
+    state, train_step = task.init_state(cfg, k_init, {"x2d": x2d})
+    step = jax.jit(train_step)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(k_batch)).ravel().tolist())
     batch = min(int(fc.quick_batch_size), x2d.shape[0])
     from tqdm.auto import tqdm  # on use, as the training loop's bar

@@ -27,11 +27,19 @@ skeleton conventions) or "batch" (the batch's own mean ratios, no external prior
 
 State: `training.state.TrainState` with `params` = LiftNet's Flax params and
 `extra = {"flow_prior": {"params", "low", "span"} | None, "bone_prior": (16,) | None}`.
+
+The step and the objective are pure module-level functions of the network and the resolved
+`Settings` (`train_step(model, settings, state, batch, key)`, `loss(model, settings, ...)`,
+`predict(model, params, x2d, cam)`); `LiftNetTask.init_state` returns the step bound to
+them (`functools.partial`), `evaluate` and `finalize` rebuild the network from the config
+(`make_model`).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -78,6 +86,13 @@ class Settings(NamedTuple):
     l2d_unit: str  # `losses.L2D_UNITS`
     limbs: str  # `losses.LIMBS_FORMS`
     prior_frame: str = "image"  # the flow prior's coordinates (set from the prior itself)
+
+
+def settings_for(config: ml_collections.ConfigDict, prior: dict | None) -> Settings:
+    """The step's settings for a config and its flow prior (None: no L_NF), whose frame
+    says in which coordinates L_NF scores the poses."""
+    frame = flows.prior_frame(prior) if prior is not None else "image"
+    return settings_from_config(config)._replace(prior_frame=frame)
 
 
 def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
@@ -163,6 +178,72 @@ def make_model(config: ml_collections.ConfigDict, dtype=None) -> liftnet.LiftNet
     )
 
 
+# ---------------------------------------------------------------------- the pure step
+def loss(model: liftnet.LiftNet, settings: Settings, params, extra: dict, batch: dict, angle):
+    """(total, (terms, cycle outputs)) of one batch (the step's objective)."""
+    s = settings
+    lift_fn = liftnet.depth_fn(model, {"params": params})
+    out = cycle.run_cycle(
+        lift_fn,
+        batch["x2d"],
+        batch["cam"],
+        angle,
+        s.camera_model,
+        seen_x2d=batch.get("seen_x2d"),
+        second_lift_root=s.second_lift_root,
+    )
+    total, terms = losses.liftnet_loss(
+        out,
+        extra["flow_prior"],
+        s.weights,
+        bone_prior=extra["bone_prior"],
+        y_gt=batch["y3d"] if s.supervised else None,
+        cam=batch["cam"],
+        prior_frame=s.prior_frame,
+        l2d_unit=s.l2d_unit,
+        limbs=s.limbs,
+    )
+    return total, (terms, out)
+
+
+def train_step(
+    model: liftnet.LiftNet, settings: Settings, state: TrainState, batch: dict, key: jax.Array
+):
+    """One AdamW step on L_lift (module docstring)."""
+    key = jax.random.fold_in(key, state.step)
+    if any(settings.noise_2d):  # a separate key, so noise-free runs keep their angles
+        # The network sees noisy 2D; the cycle's geometry stays the clean 2D, so the noise
+        # does not corrupt the self-supervision (augment_2d).
+        seen = augment_2d(jax.random.fold_in(key, 1), batch["x2d"], settings.noise_2d)
+        batch = {**batch, "seen_x2d": seen}
+    angle = cycle.sample_angles(key, batch["x2d"].shape[:1], settings.angle_range_deg)
+    grad_fn = jax.value_and_grad(functools.partial(loss, model, settings), has_aux=True)
+    (total, (terms, out)), grads = grad_fn(state.params, state.extra, batch, angle)
+    state = state.apply_gradients(grads=grads)
+    y_hat, y3d = jax.lax.stop_gradient(out.y_hat), batch["y3d"]
+    return state, {
+        "loss": total,
+        **terms,
+        "grad_norm": optax.tree.norm(grads),
+        # Batch monitors only; no PA-MPJPE here: batched SVDs inside the step can deadlock
+        # jaxlib 0.10's CPU runtime (evaluation.METRIC_CHUNK) and cost step time.
+        "mpjpe_mm": jnp.mean(metrics.mpjpe(y_hat, y3d)),
+        "n_mpjpe_mm": jnp.mean(metrics.n_mpjpe(y_hat, y3d, scale="frobenius")),
+        # Share of poses whose rotated views stay in front of the camera (cycle.py).
+        "visible_frac": jnp.mean(out.visible),
+    }
+
+
+def predict(model: liftnet.LiftNet, params, x2d: jax.Array, cam: Camera) -> jax.Array:
+    """(B, 17, 2) px + Camera -> (B, 17, 3) world mm (jittable)."""
+    return liftnet.lift(model, {"params": params}, x2d, cam)
+
+
+# Jitted once per process, keyed by the (hashable) network: every evaluation of a run shares
+# one compilation per batch shape.
+_jit_predict = jax.jit(predict, static_argnums=0)
+
+
 def _lifting_split(data: Any, split: str) -> dict:
     """The fields LiftNet trains and evaluates on, as float32 host arrays."""
     for key in ("x2d", "y3d", "cam"):
@@ -187,14 +268,9 @@ def _lifting_split(data: Any, split: str) -> dict:
 
 
 class LiftNetTask:
-    """LiftNet as a `training.task.Task`."""
+    """LiftNet as a `training.task.Task` (stateless)."""
 
     name = "liftnet"
-
-    def __init__(self):
-        self.model: liftnet.LiftNet | None = None
-        self.settings: Settings | None = None
-        self._predict = None
 
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
@@ -276,19 +352,18 @@ class LiftNetTask:
         ratios = jax.jit(losses.bone_ratios)(jnp.asarray(y3d[pick]))
         return jnp.mean(ratios, axis=0).astype(jnp.float32)
 
-    def init_state(self, config, key, train) -> TrainState:
-        """Fresh LiftNet, optimizer, flow prior and bone prior."""
+    def init_state(self, config, key, train) -> tuple[TrainState, Callable]:
+        """(state, step): a fresh LiftNet, optimizer, flow prior and bone prior, and the
+        `train_step` bound to the network and settings."""
         k_init, k_flow = jax.random.split(key)
         prior = self.flow_prior(config, k_flow, train)
         return self.make_state(config, k_init, prior, self.bone_prior(config, train))
 
-    def make_state(self, config, key, prior, bone_prior) -> TrainState:
-        """The state from its parts (also used by benchmarks/liftnet_step.py)."""
-        frame = flows.prior_frame(prior) if prior is not None else "image"
-        self.settings = settings_from_config(config)._replace(prior_frame=frame)
-        self.model = make_model(config)
-        self._predict = None
-        params = liftnet.init(self.model, key)["params"]
+    @staticmethod
+    def make_state(config, key, prior, bone_prior) -> tuple[TrainState, Callable]:
+        """(state, step) from their parts (also used by benchmarks/liftnet_step.py)."""
+        model = make_model(config)
+        params = liftnet.init(model, key)["params"]
         extra = {"flow_prior": None, "bone_prior": bone_prior}
         if prior is not None:
             extra["flow_prior"] = {
@@ -296,71 +371,17 @@ class LiftNetTask:
                 "low": jnp.float32(prior["low"]),
                 "span": jnp.float32(prior["span"]),
             }
-        return TrainState.create(
-            apply_fn=self.model.apply, params=params, tx=make_optimizer(config), extra=extra
+        state = TrainState.create(
+            apply_fn=model.apply, params=params, tx=make_optimizer(config), extra=extra
         )
-
-    # ------------------------------------------------------------------ step
-    def loss(self, params, extra: dict, batch: dict, angle: jax.Array):
-        """(total, (terms, cycle outputs)) of one batch (the step's objective)."""
-        s = self.settings
-        lift_fn = liftnet.depth_fn(self.model, {"params": params})
-        out = cycle.run_cycle(
-            lift_fn,
-            batch["x2d"],
-            batch["cam"],
-            angle,
-            s.camera_model,
-            seen_x2d=batch.get("seen_x2d"),
-            second_lift_root=s.second_lift_root,
-        )
-        total, terms = losses.liftnet_loss(
-            out,
-            extra["flow_prior"],
-            s.weights,
-            bone_prior=extra["bone_prior"],
-            y_gt=batch["y3d"] if s.supervised else None,
-            cam=batch["cam"],
-            prior_frame=s.prior_frame,
-            l2d_unit=s.l2d_unit,
-            limbs=s.limbs,
-        )
-        return total, (terms, out)
-
-    def train_step(self, state: TrainState, batch: dict, key: jax.Array):
-        """One AdamW step on L_lift (module docstring)."""
-        key = jax.random.fold_in(key, state.step)
-        if any(self.settings.noise_2d):  # a separate key, so noise-free runs keep their angles
-            # The network sees noisy 2D; the cycle's geometry stays the clean 2D, so the noise
-            # does not corrupt the self-supervision (augment_2d).
-            seen = augment_2d(jax.random.fold_in(key, 1), batch["x2d"], self.settings.noise_2d)
-            batch = {**batch, "seen_x2d": seen}
-        angle = cycle.sample_angles(key, batch["x2d"].shape[:1], self.settings.angle_range_deg)
-        grad_fn = jax.value_and_grad(self.loss, has_aux=True)
-        (loss, (terms, out)), grads = grad_fn(state.params, state.extra, batch, angle)
-        state = state.apply_gradients(grads=grads)
-        y_hat, y3d = jax.lax.stop_gradient(out.y_hat), batch["y3d"]
-        return state, {
-            "loss": loss,
-            **terms,
-            "grad_norm": optax.tree.norm(grads),
-            # Batch monitors only; no PA-MPJPE here: batched SVDs inside the step can deadlock
-            # jaxlib 0.10's CPU runtime (evaluation.METRIC_CHUNK) and cost step time.
-            "mpjpe_mm": jnp.mean(metrics.mpjpe(y_hat, y3d)),
-            "n_mpjpe_mm": jnp.mean(metrics.n_mpjpe(y_hat, y3d, scale="frobenius")),
-            # Share of poses whose rotated views stay in front of the camera (cycle.py).
-            "visible_frac": jnp.mean(out.visible),
-        }
+        return state, functools.partial(train_step, model, settings_for(config, prior))
 
     # ------------------------------------------------------------------ eval
-    def predict(self, params, x2d: jax.Array, cam: Camera) -> jax.Array:
-        """(B, 17, 2) px + Camera -> (B, 17, 3) world mm (jittable)."""
-        return liftnet.lift(self.model, {"params": params}, x2d, cam)
-
-    def predict_dataset(self, state: TrainState, data: dict, batch_size: int) -> np.ndarray:
+    @staticmethod
+    def predict_dataset(
+        model: liftnet.LiftNet, state: TrainState, data: dict, batch_size: int
+    ) -> np.ndarray:
         """Lifted poses of a whole dataset, in fixed-size (padded) jitted batches."""
-        if self._predict is None:
-            self._predict = jax.jit(self.predict)
         n = data["x2d"].shape[0]
         batch_size = max(1, min(int(batch_size), n))
         out = []
@@ -369,13 +390,14 @@ class LiftNetTask:
             m = len(idx)
             idx = np.concatenate([idx, np.full(batch_size - m, idx[0])])  # one compilation
             cam = jax.tree.map(lambda a, idx=idx: a[idx], data["cam"])
-            out.append(np.asarray(self._predict(state.params, data["x2d"][idx], cam))[:m])
+            out.append(np.asarray(_jit_predict(model, state.params, data["x2d"][idx], cam))[:m])
         return np.concatenate(out)
 
     def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
         """PA-MPJPE, N-MPJPE (ElePose norm-ratio scale, as `evaluate.py`; least-squares beside it)
         and root-relative MPJPE in mm (means)."""
-        pred = self.predict_dataset(state, data, int(config.train.eval_batch_size))
+        model = make_model(config)
+        pred = self.predict_dataset(model, state, data, int(config.train.eval_batch_size))
         per = _pose_errors(jnp.asarray(pred), jnp.asarray(data["y3d"]))
         return {k: float(np.mean(v)) for k, v in per.items()}
 
@@ -389,7 +411,7 @@ class LiftNetTask:
         n = data["x2d"].shape[0]
         pick = np.linspace(0, n - 1, min(_NUM_PNG_ROWS, n)).astype(int)
         sub = jax.tree.map(lambda a: a[pick], data)
-        pred = self.predict_dataset(state, sub, len(pick))
+        pred = self.predict_dataset(make_model(config), state, sub, len(pick))
         per = _pose_errors(jnp.asarray(pred), jnp.asarray(sub["y3d"]))
         centres = np.asarray(sub["cam"].center)
         viz.lifted_grid_png(

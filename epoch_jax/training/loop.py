@@ -1,8 +1,9 @@
 """The generic training loop shared by the flow, LiftNet and RegNet (`fit`).
 
 A `Task` (training/task.py) says what a model is; `fit` does the rest: the run's workdir,
-batching (`data.batching.EpochIterator`), compiling the step once, metric logging, periodic
-evaluation and checkpoints, automatic resume, the NaN guard, progress and the loss curves.
+batching (`data.batching.EpochIterator`), compiling the task's pure step once (checking its
+contract), metric logging, periodic evaluation and checkpoints, automatic resume, the NaN
+guard, progress and the loss curves.
 
 Resume order: `WORKDIR/config.json` must name the same model; the state is built fresh from
 `config.seed` (same init key, same data-dependent init), then the newest intact checkpoint in
@@ -26,6 +27,8 @@ results as one.
 from __future__ import annotations
 
 import collections
+import functools
+import itertools
 import json
 import math
 import os
@@ -114,7 +117,8 @@ def fit(
 
     train, val = task.load_data(config)
     init_key, step_key = jax.random.split(jax.random.key(config.seed))
-    state = _own_copy(dp.put_state(task.init_state(config, init_key, train)))
+    state, step = _init_state(task, config, init_key, train)
+    state = _own_copy(dp.put_state(state))
 
     # fit is its directory's one writer: it removes the temporary step directories a killed
     # save left (steps it may never save again), on the one process that writes.
@@ -143,7 +147,7 @@ def fit(
         iterator = EpochIterator(
             train, hp["batch_size"], seed=config.seed, process_index=index, process_count=count
         )
-        run = _Run(task, config, hp, ckpt, writer, val, iterator.steps_per_epoch, dp)
+        run = _Run(task, step, config, hp, ckpt, writer, val, iterator.steps_per_epoch, dp)
         show = (sys.stderr.isatty() if progress is None else progress) and is_main
         bar = tqdm(total=hp["steps"], initial=start, disable=not show, desc=task.name, unit="step")
         try:
@@ -171,56 +175,79 @@ def _info(msg: str, *args) -> None:
         logging.info(msg, *args)
 
 
+def _init_state(task: Task, config, key, train) -> tuple[Any, Any]:
+    """`task.init_state`'s (state, step), checked (training/task.py)."""
+    out = task.init_state(config, key, train)
+    if not (isinstance(out, tuple) and len(out) == 2 and callable(out[1])):
+        raise TypeError(
+            f"{type(task).__name__}.init_state must return (state, step) with a pure "
+            f"step(state, batch, key) -> (state, metrics) (training/task.py), received "
+            f"{type(out).__name__}"
+        )
+    return out
+
+
+def _run_steps(compiled, state, batches: Iterator, key, steps: range, after_step) -> Any:
+    """The state after the steps numbered `steps` (step s takes the state at s - 1) of the
+    compiled `compiled(state, batch, key)`, one batch of `batches` each;
+    `after_step(s, state, metrics)` runs after each (the loop's bookkeeping)."""
+    for done in steps:
+        state, metrics = compiled(state, _next_batch(batches, done - 1), key)
+        after_step(done, state, metrics)
+    return state
+
+
 class _Run:
     """The mutable bookkeeping of one `fit` call (metric window, timing)."""
 
-    def __init__(self, task, config, hp, ckpt, writer, val, steps_per_epoch, dp):
-        self.task, self.config, self.hp, self.dp = task, config, hp, dp
+    def __init__(self, task, step, config, hp, ckpt, writer, val, steps_per_epoch, dp):
+        self.task, self.step, self.config, self.hp, self.dp = task, step, config, hp, dp
         self.ckpt, self.writer, self.val = ckpt, writer, val
         self.steps_per_epoch = steps_per_epoch
         self.pending: list[tuple[int, dict]] = []  # (step, device metrics) not yet checked
         self.sums: dict[str, float] = {}
         self.count = 0
         self.train_time = 0.0  # seconds of stepping in the current window (no eval/ckpt)
+        self.mark = 0.0  # perf_counter at the start of the current stretch of steps
 
     def train(self, state, iterator, start, key, bar):
         steps = self.hp["steps"]
         if start >= steps:
             _info("already at step %d (config.train.steps=%d): nothing to train", start, steps)
             return state
-        batches = _prefetch(iterator.iterate_from(start), _PREFETCH, self.dp)
-        first = _next_batch(batches, start, iterator)
+        batches = _prefetch(iterator.iterate_from(start), _PREFETCH, self.dp.shard_batch)
+        first = _next_batch(batches, start)
         t0 = time.perf_counter()
-        step_fn = _compile_step(self.task, state, first, key, self.dp)
+        jit = functools.partial(_jit_on_mesh, self.dp, state)
+        step_fn = _compile_step(self.task, self.step, state, first, key, jit)
         _info("compiled the %s train step in %.1f s", self.task.name, time.perf_counter() - t0)
-        mark = time.perf_counter()
-        batch = first
-        for done in range(start + 1, steps + 1):
-            if batch is None:
-                batch = _next_batch(batches, done - 1, iterator)
-            state, metrics = step_fn(state, batch, key)
-            batch = None
-            self.pending.append((done, metrics))
-            bar.update(1)
-            last = done == steps
-            at_log = last or done % self.hp["log_every"] == 0
-            at_eval = last or (self.hp["eval_every"] > 0 and done % self.hp["eval_every"] == 0)
-            at_ckpt = last or (self.hp["ckpt_every"] > 0 and done % self.hp["ckpt_every"] == 0)
-            if not (at_log or at_ckpt or at_eval):
-                continue
-            self._check_pending()  # the one host sync: every metric since the last boundary
-            self.train_time += time.perf_counter() - mark
-            if at_log:
-                record = self._write_train_record(done)
-                bar.set_postfix(loss=f"{record['loss']:.4g}", refresh=False)
-            # Evaluate before saving: a checkpoint of step s then implies that every record up
-            # to s is in metrics.jsonl (a crash in the eval resumes from an earlier one).
-            if at_eval and self.val is not None:
-                self.evaluate(state, done)
-            if at_ckpt:
-                self.save(state, done)
-            mark = time.perf_counter()
-        return state
+        self.bar = bar
+        self.mark = time.perf_counter()
+        batches = itertools.chain([first], batches)
+        return _run_steps(step_fn, state, batches, key, range(start + 1, steps + 1), self.after)
+
+    def after(self, done: int, state, metrics) -> None:
+        """Bookkeeping after step `done`: the metric window, logs, evaluation, checkpoints."""
+        self.pending.append((done, metrics))
+        self.bar.update(1)
+        last = done == self.hp["steps"]
+        at_log = last or done % self.hp["log_every"] == 0
+        at_eval = last or (self.hp["eval_every"] > 0 and done % self.hp["eval_every"] == 0)
+        at_ckpt = last or (self.hp["ckpt_every"] > 0 and done % self.hp["ckpt_every"] == 0)
+        if not (at_log or at_ckpt or at_eval):
+            return
+        self._check_pending()  # the one host sync: every metric since the last boundary
+        self.train_time += time.perf_counter() - self.mark
+        if at_log:
+            record = self._write_train_record(done)
+            self.bar.set_postfix(loss=f"{record['loss']:.4g}", refresh=False)
+        # Evaluate before saving: a checkpoint of step s then implies that every record up
+        # to s is in metrics.jsonl (a crash in the eval resumes from an earlier one).
+        if at_eval and self.val is not None:
+            self.evaluate(state, done)
+        if at_ckpt:
+            self.save(state, done)
+        self.mark = time.perf_counter()
 
     def _check_pending(self) -> None:
         host = jax.device_get([m for _, m in self.pending])
@@ -308,34 +335,42 @@ def _terms(record: dict) -> str:
     )
 
 
-def _compile_step(task: Task, state, batch, key, dp: sharding.DataParallel):
-    """`task.train_step` compiled once for the mesh (state donated; `dp.jit_train_step`),
-    after checking it keeps the state's structure, shapes and dtypes, and returns scalar
-    metrics with a `loss`."""
-    jitted = dp.jit_train_step(task.train_step, state)
+def _jit_on_mesh(dp: sharding.DataParallel, state, step):
+    return dp.jit_train_step(step, state)
+
+
+def _compile_step(task: Task, step, state, batch, key, jit):
+    """The task's pure `step` compiled once by `jit(step)` (the mesh's `dp.jit_train_step`
+    in `fit`, the state donated), after checking it keeps the state's structure, shapes and
+    dtypes, and returns scalar metrics with a `loss`."""
+    jitted = jit(step)
     try:
         lowered = jitted.lower(state, batch, key)
     except ValueError:
         # Most likely the out_shardings (the input state's structure) do not fit the state the
         # step returns: say so in this loop's words, else re-raise.
-        out_state, _ = jax.eval_shape(task.train_step, state, batch, key)
+        out_state, _ = jax.eval_shape(step, state, batch, key)
         _check_same_avals(task, state, out_state)
         raise
     compiled = lowered.compile()
     out_state, out_metrics = compiled.out_info
     _check_same_avals(task, state, out_state)
-    name = type(task).__name__
+    name = _step_name(task)
     if not isinstance(out_metrics, dict) or "loss" not in out_metrics:
-        raise ValueError(f"{name}.train_step must return (state, metrics) with metrics['loss']")
+        raise ValueError(f"{name} must return (state, metrics) with metrics['loss']")
     clash = sorted(set(out_metrics) & set(metrics_log.RECORD_KEYS))
     if clash:
-        raise ValueError(f"{name}.train_step returned reserved metric names {clash}")
+        raise ValueError(f"{name} returned reserved metric names {clash}")
     shaped = {k: v.shape for k, v in out_metrics.items() if v.shape != ()}
     if shaped:
-        raise ValueError(f"{name}.train_step metrics must be scalars, received shapes {shaped}")
+        raise ValueError(f"{name}'s metrics must be scalars, received shapes {shaped}")
     # A Compiled object refuses (rather than silently recompiling) inputs whose shapes or
     # dtypes differ from these, e.g. a batch of another size.
     return compiled
+
+
+def _step_name(task: Task) -> str:
+    return f"the train step of {type(task).__name__} (from init_state)"
 
 
 def _aval(x) -> tuple:
@@ -343,10 +378,10 @@ def _aval(x) -> tuple:
 
 
 def _check_same_avals(task, state, out_state) -> None:
-    name = type(task).__name__
+    name = _step_name(task)
     if jax.tree.structure(state) != jax.tree.structure(out_state):
         raise ValueError(
-            f"{name}.train_step returns a state with another pytree structure than it takes:\n"
+            f"{name} returns a state with another pytree structure than it takes:\n"
             f"  in:  {jax.tree.structure(state)}\n  out: {jax.tree.structure(out_state)}"
         )
     ins, _ = jax.tree_util.tree_flatten_with_path(state)
@@ -358,7 +393,7 @@ def _check_same_avals(task, state, out_state) -> None:
     ]
     if diffs:
         raise ValueError(
-            f"{name}.train_step must keep every state leaf's (shape, dtype, weak_type), so "
+            f"{name} must keep every state leaf's (shape, dtype, weak_type), so "
             "the loop compiles it once; it changes:\n  "
             + "\n  ".join(diffs[:10])
             + "\n(cast with jnp.asarray(value, dtype) to drop weak types)"
@@ -387,26 +422,23 @@ def _copy_tree(tree):
     return jax.tree.map(copy, tree)
 
 
-def _prefetch(batches: Iterator, size: int, dp: sharding.DataParallel) -> Iterator:
-    """Yield `batches` (this process's rows) as global arrays split over the mesh, `size`
-    ahead of the consumer."""
+def _prefetch(batches: Iterator, size: int, put) -> Iterator:
+    """Yield `put(batch)` for `batches` (this process's rows), `size` ahead of the consumer
+    (`dp.shard_batch`: global arrays split over the mesh)."""
     queue = collections.deque()
     for batch in batches:
-        queue.append(dp.shard_batch(batch))
+        queue.append(put(batch))
         if len(queue) >= size:
             yield queue.popleft()
     while queue:
         yield queue.popleft()
 
 
-def _next_batch(batches: Iterator, step: int, iterator) -> Any:
+def _next_batch(batches: Iterator, step: int) -> Any:
     try:
         return next(batches)
     except StopIteration:
-        raise RuntimeError(
-            f"the EpochIterator ({iterator.steps_per_epoch} steps per epoch) stopped before "
-            f"step {step}"
-        ) from None
+        raise RuntimeError(f"the batch iterator stopped before step {step}") from None
 
 
 def _train_settings(config: ml_collections.ConfigDict) -> dict[str, int]:

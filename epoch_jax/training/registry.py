@@ -11,14 +11,14 @@ import importlib
 
 from epoch_jax.training.task import Task
 
-# name -> "module:class". The class is constructed with no arguments; configs reach the task
-# through its methods.
+# name -> "module:class". The class is constructed with no arguments and holds no state;
+# configs reach the task through its methods (training/task.py).
 _BUILTIN_TASKS = {
     "flow": "epoch_jax.training.flow_task:FlowTask",
     "liftnet": "epoch_jax.training.liftnet_task:LiftNetTask",
     "regnet": "epoch_jax.training.regnet_task:RegNetTask",
 }
-_TASK_METHODS = ("load_data", "init_state", "train_step", "evaluate", "finalize")
+_TASK_METHODS = ("load_data", "init_state", "evaluate", "finalize")
 
 
 def available_models() -> tuple[str, ...]:

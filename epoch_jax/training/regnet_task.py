@@ -27,6 +27,11 @@ warning says so); `loss.w_nf = 0` turns the NF term off (no prior), and an empty
 State: `training.state.TrainState` with `params = {"net": {"encoder", "decoder"}, "rle_flow"}`,
 `batch_stats = {"encoder"}`, `extra = {"flow_prior": {"params", "low", "span"} | None}`.
 
+The step and the eval-mode outputs are pure module-level functions of the network and the
+`Settings` (`train_step(model, settings, state, batch, key)`, `predict(model, settings, state,
+batch)`); `RegNetTask.init_state` returns the step bound to them (`functools.partial`),
+`evaluate` and `finalize` rebuild both from the config (`make_model`, `Settings.from_config`).
+
 Metrics (`evaluate`, means over the set): `err2d_px` (mean per-joint 2D error in full-image
 pixels), `err2d_crop_px` (in crop pixels, the resolution the network sees), `sigma_mean`, and
 where the data has cameras and 3D: `cam_up_err_deg` (angle between the predicted and the true
@@ -39,8 +44,10 @@ body's forward direction in camera coordinates), `pa_mpjpe_mm` (y_hat vs y3d) an
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -128,15 +135,91 @@ def camera_metrics(out: regnet.RegNetOutputs, cam_gt, y3d: jax.Array) -> dict[st
     }
 
 
+def _encoder_config(config: ml_collections.ConfigDict) -> dict:
+    enc = dict(config.encoder)
+    if enc.get("dtype", "auto") == "auto":
+        enc["dtype"] = config.dtype
+    return enc
+
+
+def make_model(config: ml_collections.ConfigDict) -> regnet.RegNet:
+    """The RegNet of a config (the network only; `init_regnet` gives its variables)."""
+    return regnet.build(_encoder_config(config))
+
+
+# ---------------------------------------------------------------------- the pure step
+def train_step(
+    model: regnet.RegNet, settings: Settings, state: TrainState, batch: dict, key: jax.Array
+):
+    """One AdamW step on L_reg. Metrics: loss, every term, grad_norm, err2d_crop_px,
+    sigma_mean, w_p_m (mean depth, metres), theta_x_deg (mean tilt)."""
+    s = settings
+    key = jax.random.fold_in(key, state.step)
+    images, (f, c, sc), feats, target = _prepare(s, batch)
+    angle = cycle.sample_angles(key, target.shape[:1], s.angle_range_deg)
+    prior = state.extra["flow_prior"]
+
+    def loss_fn(params):
+        variables = {"params": params["net"], "batch_stats": state.batch_stats}
+        caps, updates = model.apply(variables, images, feats, train=True, mutable=["batch_stats"])
+        out = regnet.decode(caps, f, c, sc, depth_ref_mm=s.depth_ref_mm, attention=s.attention)
+        x_hat_r = regnet.rotated_projection(out.y_hat, out.cam, angle)
+        total, terms = regnet.regnet_loss(
+            out, target, x_hat_r, params["rle_flow"], prior, dict(s.weights),
+            rle_variant=s.rle_variant, rle_range=s.rle_range,
+        )  # fmt: skip
+        return total, (terms, out, updates["batch_stats"])
+
+    (loss, (terms, out, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        state.params
+    )
+    state = state.apply_gradients(grads=grads, batch_stats=batch_stats)
+    err = jnp.linalg.norm(out.x_hat - target, axis=-1) * s.mu_h
+    return state, {
+        "loss": loss,
+        **terms,
+        "grad_norm": optax.tree.norm(grads),
+        "err2d_crop_px": jnp.mean(err),
+        "sigma_mean": jnp.mean(out.sigma_hat),
+        "w_p_m": jnp.mean(out.gamma_mean[:, 2]) / 1000.0,
+        "theta_x_deg": jnp.degrees(jnp.mean(out.gamma_mean[:, 0])),
+    }
+
+
+def predict(
+    model: regnet.RegNet, settings: Settings, state: TrainState, batch: dict
+) -> tuple[regnet.RegNetOutputs, dict]:
+    """Eval-mode outputs for a batch and its per-sample metrics (jittable); the metrics
+    include `pred_crop_px`, the predicted 2D in crop pixels (..., J, 2)."""
+    s = settings
+    images, (f, c, sc), feats, target = _prepare(s, batch)
+    caps = model.apply(state.variables(state.params["net"]), images, feats, train=False)
+    out = regnet.decode(caps, f, c, sc, depth_ref_mm=s.depth_ref_mm, attention=s.attention)
+    pred_crop = regnet.scaled_to_crop_px(out.x_hat, s.crop_size, s.mu_h)
+    pred_full = imaging.crop_to_full_px(pred_crop, batch["box"], s.crop_size)
+    per = {
+        "pred_crop_px": pred_crop,
+        "err2d_px": jnp.mean(jnp.linalg.norm(pred_full - batch["x2d"], axis=-1), -1),
+        "err2d_crop_px": jnp.mean(jnp.linalg.norm(out.x_hat - target, axis=-1), -1) * s.mu_h,
+        "sigma_mean": jnp.mean(out.sigma_hat, axis=(-1, -2)),
+    }
+    if "cam" in batch and "y3d" in batch:
+        per.update(camera_metrics(out, batch["cam"], batch["y3d"]))
+    return out, per
+
+
+def _per_sample(model, settings, state, batch) -> dict:
+    return predict(model, settings, state, batch)[1]
+
+
+# Jitted once per process, keyed by the (hashable) network and settings.
+_jit_per_sample = jax.jit(_per_sample, static_argnums=(0, 1))
+
+
 class RegNetTask:
-    """RegNet as a `training.task.Task`."""
+    """RegNet as a `training.task.Task` (stateless)."""
 
     name = "regnet"
-
-    def __init__(self):
-        self.model: regnet.RegNet | None = None
-        self.settings: Settings | None = None
-        self._eval_fn = None
 
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
@@ -167,19 +250,18 @@ class RegNetTask:
         return prior
 
     def init_state(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
-        """Fresh RegNet (encoder weights from config.encoder.weights_path if set), RLE flow,
-        optimizer and flow prior."""
+        """(state, step): a fresh RegNet (encoder weights from config.encoder.weights_path if
+        set), RLE flow, optimizer and flow prior, and the `train_step` bound to the network and
+        settings."""
         k_net, k_rle, k_flow = jax.random.split(key, 3)
         prior = self.flow_prior(config, k_flow, train)
         return self.make_state(config, k_net, k_rle, prior)
 
-    def make_state(self, config, k_net, k_rle, prior) -> TrainState:
-        """The state from its parts (also used by benchmarks/regnet.py with a given prior)."""
-        self.settings = Settings.from_config(config)
-        enc = dict(config.encoder)
-        if enc.get("dtype", "auto") == "auto":
-            enc["dtype"] = config.dtype
-        self.model, variables = regnet.init_regnet(enc, k_net)
+    @staticmethod
+    def make_state(config, k_net, k_rle, prior) -> tuple[TrainState, Callable]:
+        """(state, step) from their parts (also used by benchmarks/regnet.py with a given
+        prior)."""
+        model, variables = regnet.init_regnet(_encoder_config(config), k_net)
         lc = config.loss
         params = {
             "net": variables["params"],
@@ -192,9 +274,8 @@ class RegNetTask:
                 "low": jnp.float32(prior["low"]),
                 "span": jnp.float32(prior["span"]),
             }
-        self._eval_fn = None
-        return TrainState.create(
-            apply_fn=self.model.apply,
+        state = TrainState.create(
+            apply_fn=model.apply,
             params=params,
             # One update of the flattened parameter vector: the same AdamW and global-norm
             # clip, but a few vector ops instead of a dozen per leaf (compiles ~2x faster).
@@ -202,71 +283,16 @@ class RegNetTask:
             batch_stats=variables["batch_stats"],
             extra=extra,
         )
-
-    # ------------------------------------------------------------------ step
-    def train_step(self, state: TrainState, batch: dict, key: jax.Array):
-        """One AdamW step on L_reg. Metrics: loss, every term, grad_norm, err2d_crop_px,
-        sigma_mean, w_p_m (mean depth, metres), theta_x_deg (mean tilt)."""
-        s = self.settings
-        key = jax.random.fold_in(key, state.step)
-        images, (f, c, sc), feats, target = _prepare(s, batch)
-        angle = cycle.sample_angles(key, target.shape[:1], s.angle_range_deg)
-        prior = state.extra["flow_prior"]
-
-        def loss_fn(params):
-            variables = {"params": params["net"], "batch_stats": state.batch_stats}
-            caps, updates = self.model.apply(
-                variables, images, feats, train=True, mutable=["batch_stats"]
-            )
-            out = regnet.decode(caps, f, c, sc, depth_ref_mm=s.depth_ref_mm, attention=s.attention)
-            x_hat_r = regnet.rotated_projection(out.y_hat, out.cam, angle)
-            total, terms = regnet.regnet_loss(
-                out, target, x_hat_r, params["rle_flow"], prior, dict(s.weights),
-                rle_variant=s.rle_variant, rle_range=s.rle_range,
-            )  # fmt: skip
-            return total, (terms, out, updates["batch_stats"])
-
-        (loss, (terms, out, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state.params
-        )
-        state = state.apply_gradients(grads=grads, batch_stats=batch_stats)
-        err = jnp.linalg.norm(out.x_hat - target, axis=-1) * s.mu_h
-        return state, {
-            "loss": loss,
-            **terms,
-            "grad_norm": optax.tree.norm(grads),
-            "err2d_crop_px": jnp.mean(err),
-            "sigma_mean": jnp.mean(out.sigma_hat),
-            "w_p_m": jnp.mean(out.gamma_mean[:, 2]) / 1000.0,
-            "theta_x_deg": jnp.degrees(jnp.mean(out.gamma_mean[:, 0])),
-        }
+        return state, functools.partial(train_step, model, Settings.from_config(config))
 
     # ------------------------------------------------------------------ eval
-    def predict(self, state: TrainState, batch: dict) -> tuple[regnet.RegNetOutputs, dict]:
-        """Eval-mode outputs for a batch and its per-sample metrics (jittable); the metrics
-        include `pred_crop_px`, the predicted 2D in crop pixels (..., J, 2)."""
-        s = self.settings
-        images, (f, c, sc), feats, target = _prepare(s, batch)
-        caps = self.model.apply(state.variables(state.params["net"]), images, feats, train=False)
-        out = regnet.decode(caps, f, c, sc, depth_ref_mm=s.depth_ref_mm, attention=s.attention)
-        pred_crop = regnet.scaled_to_crop_px(out.x_hat, s.crop_size, s.mu_h)
-        pred_full = imaging.crop_to_full_px(pred_crop, batch["box"], s.crop_size)
-        per = {
-            "pred_crop_px": pred_crop,
-            "err2d_px": jnp.mean(jnp.linalg.norm(pred_full - batch["x2d"], axis=-1), -1),
-            "err2d_crop_px": jnp.mean(jnp.linalg.norm(out.x_hat - target, axis=-1), -1) * s.mu_h,
-            "sigma_mean": jnp.mean(out.sigma_hat, axis=(-1, -2)),
-        }
-        if "cam" in batch and "y3d" in batch:
-            per.update(camera_metrics(out, batch["cam"], batch["y3d"]))
-        return out, per
-
-    def per_sample_metrics(self, state: TrainState, data: dict, batch_size: int) -> dict:
+    @staticmethod
+    def per_sample_metrics(
+        model: regnet.RegNet, settings: Settings, state: TrainState, data: dict, batch_size: int
+    ) -> dict:
         """`predict`'s per-sample values over a dataset, in jitted batches of exactly
         `batch_size` (the last one padded), so every call with that size shares one
         compilation."""
-        if self._eval_fn is None:
-            self._eval_fn = jax.jit(lambda st, b: self.predict(st, b)[1])
         n = len(data["x2d"])
         chunks: dict[str, list[np.ndarray]] = {}
         for start in range(0, n, batch_size):
@@ -274,7 +300,7 @@ class RegNetTask:
             m = len(idx)
             idx = np.concatenate([idx, np.full(batch_size - m, idx[0])])
             batch = jax.tree.map(lambda a, idx=idx: a[idx], data)
-            for k, v in self._eval_fn(state, batch).items():
+            for k, v in _jit_per_sample(model, settings, state, batch).items():
                 chunks.setdefault(k, []).append(np.asarray(v)[:m])
         return {k: np.concatenate(v) for k, v in chunks.items()}
 
@@ -284,16 +310,20 @@ class RegNetTask:
 
     def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
         """Means of the per-sample metrics (module docstring)."""
-        per = self.per_sample_metrics(state, data, self.eval_batch_size(config, data))
+        model, settings = make_model(config), Settings.from_config(config)
+        per = self.per_sample_metrics(
+            model, settings, state, data, self.eval_batch_size(config, data)
+        )
         per.pop("pred_crop_px")
         return {k: float(np.mean(v)) for k, v in per.items()}
 
     # ------------------------------------------------------------------ artefacts
-    def baselines(self, train: dict, val: dict) -> dict[str, float]:
+    @staticmethod
+    def baselines(settings: Settings, train: dict, val: dict) -> dict[str, float]:
         """What a model without the image achieves: the mean training 2D pose in crop
         coordinates placed in each val box (`mean_pose_err2d_px`), and the mean training
         camera tilt (`mean_cam_up_err_deg`)."""
-        s = self.settings
+        s = settings
         mean_crop = np.mean(imaging.full_to_crop_px(train["x2d"], train["box"], s.crop_size), 0)
         pred = imaging.crop_to_full_px(mean_crop[None], val["box"], s.crop_size)
         out = {
@@ -320,12 +350,13 @@ class RegNetTask:
         """Write `regnet_summary.json` (val metrics and baselines) and `regnet_predictions.png`."""
         workdir = Path(workdir)
         data = val if val is not None else train
+        model, settings = make_model(config), Settings.from_config(config)
         summary = {
             "split": "val" if val is not None else "train",
             "metrics": self.evaluate(state, data, config),
-            "baselines": self.baselines(train, data),
-            "mu_h_crop_px": self.settings.mu_h,
-            "crop_size": self.settings.crop_size,
+            "baselines": self.baselines(settings, train, data),
+            "mu_h_crop_px": settings.mu_h,
+            "crop_size": settings.crop_size,
             "encoder_weights": config.encoder.weights_path or "random init",
             "flow_prior": config.flow.workdir
             or ("quick stand-in" if state.extra["flow_prior"] is not None else "none"),
@@ -335,8 +366,10 @@ class RegNetTask:
         if n > 0:
             idx = np.linspace(0, len(data["x2d"]) - 1, n).astype(int)
             subset = jax.tree.map(lambda a: a[idx], data)
-            pred = self.per_sample_metrics(state, subset, self.eval_batch_size(config, data))
-            gt = imaging.full_to_crop_px(subset["x2d"], subset["box"], self.settings.crop_size)
+            pred = self.per_sample_metrics(
+                model, settings, state, subset, self.eval_batch_size(config, data)
+            )
+            gt = imaging.full_to_crop_px(subset["x2d"], subset["box"], settings.crop_size)
             plot_predictions(
                 workdir / PREDICTIONS_PNG, np.asarray(subset["image"]), gt, pred["pred_crop_px"]
             )

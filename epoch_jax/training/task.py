@@ -5,10 +5,23 @@ the NaN guard and progress; a `Task` owns what is specific to a model. Datasets 
 of host (numpy) arrays with a common leading dimension N (e.g. `{"x2d": (N, J, 2),
 "y3d": (N, J, 3), "cam": Camera}`); the loop slices batches from them with
 `jax.tree.map(lambda a: a[idx], data)`.
+
+Tasks are stateless: a task object is a namespace of functions of the config (it holds no
+model, settings or jit caches; `registry.get_task` builds it with no arguments). The train
+step is a module-level pure function of explicit arguments, e.g. LiftNet's
+`train_step(model, settings, state, batch, key)`, and `init_state` returns it bound to what it
+needs (`functools.partial(train_step, model, settings)`: the Flax module and the settings
+resolved from the config and the init) beside the fresh state, so the loop only ever sees
+`step(state, batch, key) -> (state, metrics)`. The loop jits that bound step once per run
+(`loop.compile_step`, which checks its contract) and calls `init_state` on resume too (the
+checkpoint then replaces the state, the step stays). `evaluate` and `finalize` rebuild what
+they need from the config (a model is cheap to build, and the module-level jitted functions
+they call are cached by JAX on their static arguments, the model and settings, not on the task).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import jax
@@ -16,6 +29,8 @@ import ml_collections
 
 Data = Any  # a pytree of numpy arrays with a shared leading dimension
 Metrics = dict[str, jax.Array]
+# The pure train step: (state, batch, key) -> (state, metrics).
+Step = Callable[[Any, Data, jax.Array], tuple[Any, Metrics]]
 
 
 class Task(Protocol):
@@ -26,16 +41,18 @@ class Task(Protocol):
     def load_data(self, config: ml_collections.ConfigDict) -> tuple[Data, Data | None]:
         """(train, val) datasets; val may be None."""
 
-    def init_state(self, config: ml_collections.ConfigDict, key: jax.Array, train: Data) -> Any:
-        """A fresh train state (a flax `TrainState` or subclass; any pytree with `.step`).
+    def init_state(
+        self, config: ml_collections.ConfigDict, key: jax.Array, train: Data
+    ) -> tuple[Any, Step]:
+        """(state, step): a fresh train state (a flax `TrainState` or subclass; any pytree
+        with `.step`) and the pure step that trains it.
 
-        May run data-dependent initialisation (ActNorm) on a slice of `train`.
+        May run data-dependent initialisation (ActNorm, a stand-in prior) on `train`.
+        `step(state, batch, key) -> (state, metrics)`: `metrics` holds `loss` and every loss
+        term as scalars. The loop jits it once and passes the run key; the step derives its
+        randomness with `jax.random.fold_in(key, state.step)`. Bind static arguments (the
+        network, settings) with `functools.partial`; keep nothing on the task.
         """
-
-    def train_step(self, state: Any, batch: Data, key: jax.Array) -> tuple[Any, Metrics]:
-        """Pure step: (state, batch, key) -> (state, metrics). `metrics` holds `loss` and every
-        loss term as scalars. The loop jits it once and passes the run key; the step derives
-        its randomness with `jax.random.fold_in(key, state.step)`."""
 
     def evaluate(self, state: Any, data: Data, config: ml_collections.ConfigDict) -> dict:
         """Validation metrics as Python floats (mm for pose errors)."""
