@@ -13,7 +13,7 @@ import optax
 import pytest
 
 from epoch_jax import precision
-from epoch_jax.training import checkpoints, loop, metrics_log, registry
+from epoch_jax.training import checkpoints, loop, metrics_log, registry, sharding
 from epoch_jax.training.state import TrainState
 
 _W_TRUE = np.array([[1.0], [-2.0], [0.5]], np.float32)
@@ -250,6 +250,28 @@ class _StateOnlyTask(LinearTask):
 def test_init_state_must_return_the_state_and_its_step(tmp_path):
     with pytest.raises(TypeError, match=r"_StateOnlyTask.init_state must return \(state, step\)"):
         loop.fit(_StateOnlyTask(), _config(), tmp_path)
+
+
+def test_fit_in_memory_runs_the_steps_of_fit(tmp_path):
+    """The same init, batches, step and run key as `fit` (on one device): the same state,
+    with no file written; the last step's metrics as floats."""
+    cfg = _config(eval_every=0, ckpt_every=0)
+    cfg.parallel = sharding.default_parallel_config()
+    cfg.parallel.num_devices = 1
+    task = LinearTask()
+    train, _ = task.load_data(cfg)
+    state, last = loop.fit_in_memory(task, cfg, train, progress=False)
+    assert int(state.step) == 6 and task.finalized == []
+    assert set(last) == {"loss", "mse", "reg", "step_seen"} and last["step_seen"] == 5.0
+    _assert_bitwise(state, loop.fit(LinearTask(), cfg, tmp_path / "run"))
+    again, _ = loop.fit_in_memory(task, cfg, train, progress=False)
+    _assert_bitwise(state, again)
+    cfg.train.steps = 0
+    fresh, none = loop.fit_in_memory(task, cfg, train, progress=False)
+    assert int(fresh.step) == 0 and none == {}
+    with pytest.raises(loop.NonFiniteLossError, match="in-memory linear fit"):
+        cfg.train.steps = 4
+        loop.fit_in_memory(LinearTask(nan_at=3), cfg, train, progress=False)
 
 
 def test_compute_dtype_policy():

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -37,6 +36,7 @@ import numpy as np
 import optax
 
 from epoch_jax import flows, losses, skeleton
+from epoch_jax.training import loop
 from epoch_jax.training.state import TrainState
 
 SAMPLES_PNG = "flow_samples.png"
@@ -267,11 +267,13 @@ def plot_samples(path, sampled: np.ndarray, real: np.ndarray) -> None:
 
 def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigDict) -> dict:
     """A small Glow prior fitted in memory on 2D poses (LiftNet's and RegNet's stand-in when
-    no flow run is given; `fc` = their `config.flow`; `x2d` already in `fc.frame`)."""
+    no flow run is given; `fc` = their `config.flow`; `x2d` already in `fc.frame`): the flow
+    task trained by `loop.fit_in_memory`, its seed drawn from `key`."""
     x2d = np.asarray(x2d, np.float32)
     steps = int(fc.quick_steps)
     cfg = ml_collections.ConfigDict(
         {
+            "seed": int(jax.random.randint(key, (), 0, np.iinfo(np.int32).max)),
             "flow": {
                 "dim": flows.DEFAULT_DIM,
                 "num_steps": int(fc.quick_num_steps),
@@ -287,26 +289,21 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
                 "weight_decay": 1e-5,
                 "grad_clip": 10.0,
             },
-            "train": {"steps": steps, "eval_batch_size": 4096},
+            "train": {
+                "steps": steps,
+                "batch_size": min(int(fc.quick_batch_size), x2d.shape[0]),
+                "eval_batch_size": 4096,
+            },
             "prior": {"low_quantile": flows.LOW_QUANTILE, "high_quantile": flows.HIGH_QUANTILE},
         }
     )
     task = FlowTask()
-    k_init, k_step, k_batch = jax.random.split(key, 3)
-    state, train_step = task.init_state(cfg, k_init, {"x2d": x2d})
-    step = jax.jit(train_step)
-    rng = np.random.default_rng(np.asarray(jax.random.key_data(k_batch)).ravel().tolist())
-    batch = min(int(fc.quick_batch_size), x2d.shape[0])
-    from tqdm.auto import tqdm  # on use, as the training loop's bar
-
-    # A bar where the training loop would show one: stderr a terminal, process 0.
-    show = sys.stderr.isatty() and jax.process_index() == 0
-    for _ in tqdm(range(steps), desc="quick flow prior", unit="step", disable=not show):
-        state, m = step(state, {"x2d": x2d[rng.integers(0, x2d.shape[0], batch)]}, k_step)
-    prior = task.make_prior(state, {"x2d": x2d}, cfg)
+    train = {"x2d": x2d}
+    state, last = loop.fit_in_memory(task, cfg, train, desc="quick flow prior")
+    prior = task.make_prior(state, train, cfg)
     _log.info(
         "quick flow prior: %d steps, last NLL %.3f, (low, span) = (%.3f, %.3f)",
-        steps, float(m["loss"]) if steps else float("nan"), prior["low"], prior["span"],
+        steps, last.get("loss", float("nan")), prior["low"], prior["span"],
     )  # fmt: skip
     return prior
 

@@ -3,7 +3,9 @@
 A `Task` (training/task.py) says what a model is; `fit` does the rest: the run's workdir,
 batching (`data.batching.EpochIterator`), compiling the task's pure step once (checking its
 contract), metric logging, periodic evaluation and checkpoints, automatic resume, the NaN
-guard, progress and the loss curves.
+guard, progress and the loss curves. `fit_in_memory` runs the same steps without a workdir
+(a model fitted on the way to another: the stand-in flow prior); both step through
+`_run_steps`.
 
 Resume order: `WORKDIR/config.json` must name the same model; the state is built fresh from
 `config.seed` (same init key, same data-dependent init), then the newest intact checkpoint in
@@ -169,6 +171,66 @@ def fit(
     return state
 
 
+def fit_in_memory(
+    task: Task,
+    config: ml_collections.ConfigDict,
+    train: Any,
+    *,
+    progress: bool | None = None,
+    desc: str | None = None,
+) -> tuple[Any, dict[str, float]]:
+    """Train `task` on `train` for `config.train.steps` steps in memory; return the final
+    state and the last step's metrics (floats; empty after 0 steps).
+
+    `fit` without a workdir: the same state init (`task.init_state` with the key of
+    `config.seed`), batches (`EpochIterator` of `config.train.batch_size`, seeded with
+    `config.seed`), compiled and checked step and run key, on this process's first device
+    (no mesh: every process that calls it trains its own copy); no data loading, evaluation,
+    checkpoints, logs or artefacts. Reads `config.seed` and `config.train.{steps,
+    batch_size}`. Used for models fitted on the way to another (the stand-in flow prior).
+
+    Args:
+      progress: show a tqdm bar (`desc`, default `task.name`); None means "when stderr is
+        a terminal" (process 0 only).
+
+    Raises:
+      NonFiniteLossError: the last step's metrics are NaN/Inf.
+    """
+    steps, batch_size = (
+        _int_field(config, f, minimum=m) for f, m in (("steps", 0), ("batch_size", 1))
+    )
+    init_key, step_key = jax.random.split(jax.random.key(config.seed))
+    state, step = _init_state(task, config, init_key, train)
+    state = _own_copy(state)
+    if steps == 0:
+        return state, {}
+    iterator = EpochIterator(train, batch_size, seed=config.seed)
+    batches = _prefetch(iter(iterator), _PREFETCH, jax.device_put)
+    first = _next_batch(batches, 0)
+    compiled = _compile_step(task, step, state, first, step_key, _jit_donating)
+    show = (sys.stderr.isatty() if progress is None else progress) and jax.process_index() == 0
+    last = {}
+
+    def after_step(done, state, metrics):
+        bar.update(1)
+        last["metrics"] = metrics
+
+    with tqdm(total=steps, disable=not show, desc=desc or task.name, unit="step") as bar:
+        state = _run_steps(
+            compiled, state, itertools.chain([first], batches), step_key, range(1, steps + 1),
+            after_step,
+        )  # fmt: skip
+    metrics = {k: float(np.asarray(v)) for k, v in jax.device_get(last["metrics"]).items()}
+    bad = [k for k, v in metrics.items() if not math.isfinite(v)]
+    if bad:
+        raise NonFiniteLossError(
+            f"non-finite {bad} at step {steps} of an in-memory {task.name} fit: "
+            f"{_terms(metrics)}. Change something first (e.g. a lower learning rate) or inspect "
+            "the data."
+        )
+    return state, metrics
+
+
 def _info(msg: str, *args) -> None:
     """`logging.info` on process 0 only (the others would repeat every line)."""
     if jax.process_index() == 0:
@@ -195,6 +257,10 @@ def _run_steps(compiled, state, batches: Iterator, key, steps: range, after_step
         state, metrics = compiled(state, _next_batch(batches, done - 1), key)
         after_step(done, state, metrics)
     return state
+
+
+def _jit_donating(step):
+    return jax.jit(step, donate_argnums=0)
 
 
 class _Run:
@@ -439,6 +505,16 @@ def _next_batch(batches: Iterator, step: int) -> Any:
         return next(batches)
     except StopIteration:
         raise RuntimeError(f"the batch iterator stopped before step {step}") from None
+
+
+def _int_field(config: ml_collections.ConfigDict, field: str, *, minimum: int) -> int:
+    """`config.train.<field>`, an int >= minimum (`fit_in_memory`)."""
+    if "seed" not in config or "train" not in config or field not in config.train:
+        raise ValueError(f"the config needs 'seed' and 'train.{field}' (an int)")
+    value = config.train[field]
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"config.train.{field} must be an int >= {minimum}, received {value!r}")
+    return value
 
 
 def _train_settings(config: ml_collections.ConfigDict) -> dict[str, int]:

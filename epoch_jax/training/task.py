@@ -13,8 +13,9 @@ step is a module-level pure function of explicit arguments, e.g. LiftNet's
 needs (`functools.partial(train_step, model, settings)`: the Flax module and the settings
 resolved from the config and the init) beside the fresh state, so the loop only ever sees
 `step(state, batch, key) -> (state, metrics)`. The loop jits that bound step once per run
-(`loop.compile_step`, which checks its contract) and calls `init_state` on resume too (the
-checkpoint then replaces the state, the step stays). `evaluate` and `finalize` rebuild what
+(`loop._compile_step`, which checks its contract) and calls `init_state` on resume too (the
+checkpoint then replaces the state, the step stays); `loop.fit_in_memory` trains a task the
+same way without a workdir. `evaluate` and `finalize` rebuild what
 they need from the config (a model is cheap to build, and the module-level jitted functions
 they call are cached by JAX on their static arguments, the model and settings, not on the task).
 """
