@@ -16,14 +16,14 @@ training objective, comparable with the train loss).
 
 State: `training.state.TrainState` with `params` = the trainable flow parameters and
 `extra = {"perms": the fixed LU permutations (int32), "noise_std": float32 scalar}`;
-`FlowTask.flow_params(state)` gives the full `flows` parameter pytree.
+`FlowTask.flow_params(state)` gives the full `flows` parameter pytree. The step,
+`train_step(state, batch, key)`, needs nothing else (the parameters fix the flow's shape).
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -34,10 +34,10 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import optax
-from tqdm.auto import tqdm
 
 from epoch_jax import flows, losses, padded_batches, skeleton
 from epoch_jax.data import pipeline
+from epoch_jax.training import loop
 from epoch_jax.training.state import TrainState
 
 SAMPLES_PNG = "flow_samples.png"
@@ -105,14 +105,31 @@ def _nll_pair(params, x2d, noise_std, key, index):
     return -flows.log_prob(params, x), -flows.log_prob(params, noisy)
 
 
+# Jitted once per process (not per task): evaluation and the samples PNG.
+_jit_nll_pair = jax.jit(_nll_pair)
+_jit_sample = jax.jit(flows.sample, static_argnums=2)
+
+
+def train_step(state: TrainState, batch: dict, key: jax.Array):
+    """One maximum-likelihood step on noisy normalised poses. Metrics: loss = mean NLL
+    (nats per pose), grad_norm (before clipping)."""
+    key = jax.random.fold_in(key, state.step)
+    x = flows.pose_inputs(batch["x2d"])
+    x = x + state.extra["noise_std"] * jax.random.normal(key, x.shape, x.dtype)
+    perms = state.extra["perms"]
+
+    def loss_fn(trainable):
+        return -jnp.mean(flows.log_prob(flows.merge_trainable(trainable, perms), x))
+
+    loss, grads = jax.value_and_grad(loss_fn)(state.params)
+    state = state.apply_gradients(grads=grads)
+    return state, {"loss": loss, "grad_norm": optax.tree.norm(grads)}
+
+
 class FlowTask:
-    """The flow prior as a `training.task.Task`."""
+    """The flow prior as a `training.task.Task` (stateless)."""
 
     name = "flow"
-
-    def __init__(self):
-        self._nll_pair = jax.jit(_nll_pair)
-        self._sample = jax.jit(flows.sample, static_argnums=2)
 
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
@@ -132,10 +149,9 @@ class FlowTask:
         """The full `flows` parameter pytree of a state (trainable + fixed permutations)."""
         return flows.merge_trainable(state.params, state.extra["perms"])
 
-    def init_state(
-        self, config: ml_collections.ConfigDict, key: jax.Array, train: dict
-    ) -> TrainState:
-        """Fresh flow, ActNorm initialised on up to `config.flow.init_batch` noisy train poses."""
+    def init_state(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
+        """(state, `train_step`): a fresh flow, ActNorm initialised on up to
+        `config.flow.init_batch` noisy train poses."""
         fc = config.flow
         k_init, k_pick, k_noise = jax.random.split(key, 3)
         params = flows.init(k_init, int(fc.dim), int(fc.num_steps), int(fc.hidden))
@@ -148,28 +164,13 @@ class FlowTask:
         x = x + float(fc.noise_std) * jax.random.normal(k_noise, x.shape, x.dtype)
         params = flows.data_init(params, x)
         trainable, perms = flows.split_trainable(params)
-        return TrainState.create(
+        state = TrainState.create(
             apply_fn=None,
             params=trainable,
             tx=make_optimizer(config),
             extra={"perms": perms, "noise_std": jnp.float32(fc.noise_std)},
         )
-
-    # ------------------------------------------------------------------ step
-    def train_step(self, state: TrainState, batch: dict, key: jax.Array):
-        """One maximum-likelihood step on noisy normalised poses. Metrics: loss = mean NLL
-        (nats per pose), grad_norm (before clipping)."""
-        key = jax.random.fold_in(key, state.step)
-        x = flows.pose_inputs(batch["x2d"])
-        x = x + state.extra["noise_std"] * jax.random.normal(key, x.shape, x.dtype)
-        perms = state.extra["perms"]
-
-        def loss_fn(trainable):
-            return -jnp.mean(flows.log_prob(flows.merge_trainable(trainable, perms), x))
-
-        loss, grads = jax.value_and_grad(loss_fn)(state.params)
-        state = state.apply_gradients(grads=grads)
-        return state, {"loss": loss, "grad_norm": optax.tree.norm(grads)}
+        return state, train_step
 
     # ------------------------------------------------------------------ eval
     def _nll(self, state: TrainState, x2d: np.ndarray, batch_size: int):
@@ -180,7 +181,7 @@ class FlowTask:
         n = x2d.shape[0]
         rows = {"x2d": x2d, "index": np.arange(n, dtype=np.int32)}  # the index seeds the noise
         return padded_batches.map_batches(
-            lambda b: self._nll_pair(params, b["x2d"], noise_std, key, b["index"]),
+            lambda b: _jit_nll_pair(params, b["x2d"], noise_std, key, b["index"]),
             rows,
             min(batch_size, n),
         )
@@ -211,7 +212,7 @@ class FlowTask:
 
         n = int(config.prior.num_samples_png)
         key = jax.random.fold_in(jax.random.key(int(config.seed)), 1)
-        sampled = np.asarray(self._sample(prior["params"], key, n))
+        sampled = np.asarray(_jit_sample(prior["params"], key, n))
         real_set = np.asarray((val if val is not None else train)["x2d"])
         pick = np.linspace(0, real_set.shape[0] - 1, n).astype(int)
         real = np.asarray(flows.pose_inputs(real_set[pick])).reshape(n, -1, 2)
@@ -259,11 +260,13 @@ def plot_samples(path, sampled: np.ndarray, real: np.ndarray) -> None:
 
 def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigDict) -> dict:
     """A small Glow prior fitted in memory on 2D poses (LiftNet's and RegNet's stand-in when
-    no flow run is given; `fc` = their `config.flow`; `x2d` already in `fc.frame`)."""
+    no flow run is given; `fc` = their `config.flow`; `x2d` already in `fc.frame`): the flow
+    task trained by `loop.fit_in_memory`, its seed drawn from `key`."""
     x2d = np.asarray(x2d, np.float32)
     steps = int(fc.quick_steps)
     cfg = ml_collections.ConfigDict(
         {
+            "seed": int(jax.random.randint(key, (), 0, np.iinfo(np.int32).max)),
             "flow": {
                 "dim": flows.DEFAULT_DIM,
                 "num_steps": int(fc.quick_num_steps),
@@ -279,24 +282,21 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
                 "weight_decay": 1e-5,
                 "grad_clip": 10.0,
             },
-            "train": {"steps": steps, "eval_batch_size": 4096},
+            "train": {
+                "steps": steps,
+                "batch_size": min(int(fc.quick_batch_size), x2d.shape[0]),
+                "eval_batch_size": 4096,
+            },
             "prior": {"low_quantile": flows.LOW_QUANTILE, "high_quantile": flows.HIGH_QUANTILE},
         }
     )
     task = FlowTask()
-    k_init, k_step, k_batch = jax.random.split(key, 3)
-    state = task.init_state(cfg, k_init, {"x2d": x2d})
-    step = jax.jit(task.train_step)
-    rng = np.random.default_rng(np.asarray(jax.random.key_data(k_batch)).ravel().tolist())
-    batch = min(int(fc.quick_batch_size), x2d.shape[0])
-    # A bar where the training loop would show one: stderr a terminal, process 0.
-    show = sys.stderr.isatty() and jax.process_index() == 0
-    for _ in tqdm(range(steps), desc="quick flow prior", unit="step", disable=not show):
-        state, m = step(state, {"x2d": x2d[rng.integers(0, x2d.shape[0], batch)]}, k_step)
-    prior = task.make_prior(state, {"x2d": x2d}, cfg)
+    train = {"x2d": x2d}
+    state, last = loop.fit_in_memory(task, cfg, train, desc="quick flow prior")
+    prior = task.make_prior(state, train, cfg)
     _log.info(
         "quick flow prior: %d steps, last NLL %.3f, (low, span) = (%.3f, %.3f)",
-        steps, float(m["loss"]) if steps else float("nan"), prior["low"], prior["span"],
+        steps, last.get("loss", float("nan")), prior["low"], prior["span"],
     )  # fmt: skip
     return prior
 
