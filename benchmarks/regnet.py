@@ -33,7 +33,7 @@ import jax
 import numpy as np
 
 from epoch_jax import flows, precision
-from epoch_jax.data import synthetic_images
+from epoch_jax.data import pipeline, synthetic_images
 from epoch_jax.training import loop
 from epoch_jax.training.regnet_task import SUMMARY_JSON, RegNetTask
 
@@ -56,7 +56,7 @@ def throughput(args) -> dict:
     config.train.batch_size = args.batch
     task = RegNetTask()
     t0 = time.perf_counter()
-    batch = synthetic_images.make_image_set(config.data, "train")
+    batch = synthetic_images.make_image_set(pipeline.resolve_image_config(config.data), "train")
     batch.pop("drops")
     render_s = time.perf_counter() - t0
     k_net, k_rle, k_prior = jax.random.split(jax.random.key(0), 3)

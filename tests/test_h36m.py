@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 
-import ml_collections
 import numpy as np
 import pytest
 from fixtures_datasets import (
@@ -18,7 +17,7 @@ from fixtures_datasets import (
 )
 
 from epoch_jax import camera, skeleton
-from epoch_jax.data import cameras, h36m
+from epoch_jax.data import cameras, h36m, pipeline
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 
 
@@ -28,7 +27,7 @@ def fixture(tmp_path_factory):
 
 
 def config(path, **kw):
-    return ml_collections.ConfigDict({"path": str(path), **kw})
+    return pipeline.resolve_config({"path": str(path), **kw})
 
 
 def rows(data, subject, subaction, cam):

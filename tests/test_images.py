@@ -9,7 +9,7 @@ from fixtures_datasets import write_3dhp_test_fixture, write_h36m_fixture
 
 from epoch_jax import camera, imaging, skeleton
 from epoch_jax.camera import Camera
-from epoch_jax.data import h36m, images, synthetic_images
+from epoch_jax.data import h36m, images, pipeline, synthetic_images
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 from epoch_jax.models import resnet
 
@@ -194,7 +194,8 @@ def test_h36m_images_mmpose_layout(tmp_path):
         "subsample": 5,
         "crop_size": 16,
     }
-    data = images.load_h36m_images(cfg, "train")
+    resolve = pipeline.resolve_image_config
+    data = images.load_h36m_images(resolve(cfg), "train")
     drops = data.pop("drops")
     # "Photo 1" has 6 frames: frames 0 and 5 x 4 cameras = 8 labelled, 4 with an image.
     assert drops[images.DROP_MISSING_IMAGE] == 4 and drops["kept"] == 4
@@ -210,9 +211,9 @@ def test_h36m_images_mmpose_layout(tmp_path):
         data["image_size"], [[1000, 1002], [1000, 1002], [1000, 1000], [1000, 1000]]
     )
     with pytest.raises(DatasetNotFoundError, match="image_root"):
-        images.load_h36m_images({**cfg, "image_root": ""}, "train")
+        images.load_h36m_images(resolve({**cfg, "image_root": ""}), "train")
     with pytest.raises(DatasetNotFoundError, match="S1_Directions_1"):
-        images.load_h36m_images({**cfg, "subjects": ["S6"]}, "train")
+        images.load_h36m_images(resolve({**cfg, "subjects": ["S6"]}), "train")
 
 
 def test_3dhp_test_images(tmp_path):
@@ -224,7 +225,9 @@ def test_3dhp_test_images(tmp_path):
             test_root / images.MPI_TEST_IMAGE_TEMPLATE.format(sequence="TS5", frame1=frame + 1),
             np.full((int(h), int(w), 3), 10 * frame + 5, np.uint8),
         )
-    cfg = {"path": str(tmp_path), "sequences": ["TS5"], "crop_size": 8}
+    cfg = pipeline.resolve_image_config(
+        {"path": str(tmp_path), "sequences": ["TS5"], "crop_size": 8}
+    )
     data = images.load_3dhp_test_images(cfg, "test")
     drops = data.pop("drops")
     assert drops["kept"] == 3 and drops[images.DROP_MISSING_IMAGE] == 5  # 8 valid frames
@@ -236,13 +239,15 @@ def test_3dhp_test_images(tmp_path):
 
 
 def test_synthetic_image_set():
-    cfg = {
-        "seed": 3,
-        "num_train": 12,
-        "num_val": 4,
-        "crop_size": 32,
-        "synthetic_images": synthetic_images.default_config(96),
-    }
+    cfg = pipeline.resolve_image_config(
+        {
+            "seed": 3,
+            "num_train": 12,
+            "num_val": 4,
+            "crop_size": 32,
+            "synthetic_images": synthetic_images.default_config(96),
+        }
+    )
     data = synthetic_images.make_image_set(cfg, "train")
     drops = data.pop("drops")
     assert drops["kept"] >= 12
@@ -268,7 +273,10 @@ def test_synthetic_figure_is_drawn_where_the_labels_are():
     cfg.floor_probability = 0.0
     cfg.clutter_shapes = (0, 0)
     data = synthetic_images.make_image_set(
-        {"seed": 5, "num_train": 3, "crop_size": 32, "synthetic_images": cfg}, "train"
+        pipeline.resolve_image_config(
+            {"seed": 5, "num_train": 3, "crop_size": 32, "synthetic_images": cfg}
+        ),
+        "train",
     )
     for i in range(3):
         full = synthetic_images.render_image(

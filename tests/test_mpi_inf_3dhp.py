@@ -7,7 +7,6 @@ import os
 from pathlib import Path
 
 import h5py
-import ml_collections
 import numpy as np
 import pytest
 import scipy.io
@@ -23,6 +22,7 @@ from fixtures_datasets import (
 
 from epoch_jax import camera, skeleton
 from epoch_jax.data import mpi_inf_3dhp as mpi
+from epoch_jax.data import pipeline
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 
 E_Z = np.array([0.0, 0.0, 1.0])
@@ -42,7 +42,7 @@ name          0
 
 
 def config(path, **kw):
-    return ml_collections.ConfigDict({"path": str(path), **kw})
+    return pipeline.resolve_config({"path": str(path), **kw})
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import pickle
 
-import ml_collections
 import numpy as np
 import pytest
 from fixtures_datasets import (
@@ -18,7 +17,7 @@ from fixtures_datasets import (
 )
 
 from epoch_jax import camera, skeleton
-from epoch_jax.data import pw3d
+from epoch_jax.data import pipeline, pw3d
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 
 SPLIT_OF = {name: split for name, (split, *_) in PW3D_SEQUENCES.items()}
@@ -30,7 +29,7 @@ def fx(tmp_path_factory):
 
 
 def config(path, **kw):
-    return ml_collections.ConfigDict({"path": str(path), **kw})
+    return pipeline.resolve_config({"path": str(path), **kw})
 
 
 def test_smpl_to_h36m_on_a_known_pose():

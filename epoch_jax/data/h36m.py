@@ -186,7 +186,7 @@ def check_option(name: str, value, choices: Sequence) -> None:
 
 def subsample_step(config_data) -> int:
     """`config.data.subsample` as a positive int (1 keeps every frame)."""
-    step = config_data.get("subsample", 1)
+    step = config_data["subsample"]
     if step is None:
         return 1
     if int(step) != step or int(step) < 1:
@@ -343,7 +343,7 @@ def positions_32_to_17(positions: np.ndarray) -> np.ndarray:
 
 def locate_files(path, input_2d: str) -> tuple[Path, Path | None]:
     """(3D file, 2D file or None) for `config.data.path`; one clear error if anything is missing."""
-    if path is None:
+    if not path:
         raise DatasetNotFoundError(DATASET, "<config.data.path unset>", EXPECTED_LAYOUT, SOURCE_URL)
     path = Path(path).expanduser()
     root = path.parent if path.suffix == ".npz" else path
@@ -365,7 +365,8 @@ def load(config_data, split: str) -> dict:
         `input_2d` ("gt" | "cpn" | "projected", default "gt"), `subsample` (frame step,
         default 1), `cameras` (camera indices 0..3, default all), `subjects` (overrides the
         split's subjects), `actions` (keep only these action names, e.g. ["Walking"]),
-        `nan_policy` ("error" | "drop", default "error").
+        `nan_policy` ("error" | "drop", default "error"): every field of
+        `data.pipeline.default_data_config()` (`pipeline.resolve_config` fills a partial one).
       split: "train" (S1, S5, S6, S7, S8) or "test" / "val" (S9, S11).
 
     Returns:
@@ -378,23 +379,23 @@ def load(config_data, split: str) -> dict:
       `kept` (the pipeline pops it before batching).
     """
     split = dataset_split(config_data, split)
-    input_2d = config_data.get("input_2d", "gt")
+    input_2d = config_data["input_2d"]
     check_option("input_2d", input_2d, INPUT_2D_CHOICES)
-    nan_policy = config_data.get("nan_policy", "error")
+    nan_policy = config_data["nan_policy"]
     check_option("nan_policy", nan_policy, NAN_POLICIES)
     step = subsample_step(config_data)
-    subjects = config_data.get("subjects", None)
+    subjects = config_data["subjects"]
     if subjects is None:
         check_option("split", split, tuple(SPLIT_SUBJECTS))
         subjects = SPLIT_SUBJECTS[split]
-    cams = config_data.get("cameras", None)
+    cams = config_data["cameras"]
     cams = tuple(range(len(CAMERA_IDS))) if cams is None else tuple(int(c) for c in cams)
     for ci in cams:
         if not 0 <= ci < len(CAMERA_IDS):
             raise ValueError(f"config.data.cameras: expected indices 0..3, got {list(cams)}")
-    actions_filter = config_data.get("actions", None)
+    actions_filter = config_data["actions"]
 
-    file_3d, file_2d = locate_files(config_data.get("path", None), input_2d)
+    file_3d, file_2d = locate_files(config_data["path"], input_2d)
     pos3d = load_videopose3d_npz(file_3d)
     if "positions_3d" not in pos3d:
         raise DatasetFormatError(file_3d, "positions_3d", "missing key (is this a 2D file?)")

@@ -278,7 +278,7 @@ class ImageCrops:
 # ----------------------------------------------------------------------------- readers
 def _crop_fields(labels: dict, config_data) -> dict:
     """The batched, numeric part of a labelled set plus its boxes."""
-    margin = float(config_data.get("box_margin", DEFAULT_MARGIN))
+    margin = float(config_data["box_margin"])
     box = square_box(labels["x2d"], margin)
     out = {
         "x2d": np.asarray(labels["x2d"], np.float32),
@@ -306,16 +306,16 @@ def _finish(labels, keep, paths, drops, config_data, what: str) -> dict:
     data["image"] = ImageCrops(
         [p for p, k in zip(paths, keep) if k],
         data["box"],
-        int(config_data.get("crop_size", 224)),
+        int(config_data["crop_size"]),
         data["image_size"],
-        int(config_data.get("num_threads", 4)),
+        int(config_data["num_threads"]),
     )
     data["drops"] = drops
     return data
 
 
 def _h36m_template(config_data) -> str:
-    layout = config_data.get("image_layout", "mmpose") or "mmpose"
+    layout = config_data["image_layout"] or "mmpose"
     return H36M_LAYOUTS.get(layout, layout)
 
 
@@ -325,10 +325,11 @@ def load_h36m_images(config_data, split: str) -> dict:
     Args:
       config_data: `config.data` with `path` (the VideoPose3D npz folder, see
         `data.h36m.load` for its options), `image_root`, `image_layout` ("mmpose" or a
-        template), `crop_size`, `box_margin`, `num_threads`.
+        template), `crop_size`, `box_margin`, `num_threads`: every field of
+        `data.pipeline.default_image_data_config()` (`pipeline.resolve_image_config`).
       split: "train" (S1, S5, S6, S7, S8) or "val" / "test" (S9, S11).
     """
-    root = config_data.get("image_root", "") or ""
+    root = config_data["image_root"] or ""
     if not root or not Path(root).expanduser().is_dir():
         raise DatasetNotFoundError(
             "Human3.6M images", root or "<config.data.image_root unset>", H36M_IMAGES_LAYOUT,
@@ -381,7 +382,8 @@ def load_3dhp_test_images(config_data, split: str = "test") -> dict:
 
     Args:
       config_data: `config.data` with `path` (see `data.mpi_inf_3dhp.load`), `crop_size`,
-        `box_margin`, `num_threads`.
+        `box_margin`, `num_threads`: every field of
+        `data.pipeline.default_image_data_config()` (`pipeline.resolve_image_config`).
       split: "test" / "val" (the test set is the only one with published images per frame
         here; the training set ships videos).
     """
@@ -392,7 +394,7 @@ def load_3dhp_test_images(config_data, split: str = "test") -> dict:
         )
     labels = mpi_inf_3dhp.load(config_data, split)
     drops = labels.pop("drops", None)
-    root = mpi_inf_3dhp.find_test_root(Path(config_data.get("path")).expanduser())
+    root = mpi_inf_3dhp.find_test_root(Path(config_data["path"]).expanduser())
     paths = [
         str(root / MPI_TEST_IMAGE_TEMPLATE.format(sequence=str(s), frame1=int(f) + 1))
         for s, f in zip(labels["sequence"], labels["frame"])

@@ -523,7 +523,8 @@ def load(config_data, split: str) -> dict:
         default all 16), `world_up` ("auto" or an axis like "+y"); test: `sequences` (default
         TS1-TS6), `test_up` ("calib" | "pose"), `test_intrinsics` ("fit" | "calib"),
         `test_calib_dir` (folder of the *.calib files, default `<test set>/test_util/
-        camera_calibration`).
+        camera_calibration`): every field of `data.pipeline.default_data_config()`
+        (`pipeline.resolve_config` fills a partial one).
       split: "train" (S1-S8) or "test" / "val" (TS1-TS6, valid frames only).
 
     Returns:
@@ -536,10 +537,10 @@ def load(config_data, split: str) -> dict:
     """
     split = dataset_split(config_data, split)
     check_option("split", split, ("train", "test", "val", "validation"))
-    nan_policy = config_data.get("nan_policy", "error")
+    nan_policy = config_data["nan_policy"]
     check_option("nan_policy", nan_policy, NAN_POLICIES)
-    path = config_data.get("path", None)
-    if path is None:
+    path = config_data["path"]
+    if not path:
         layout = EXPECTED_LAYOUT_TRAIN if split == "train" else EXPECTED_LAYOUT_TEST
         raise DatasetNotFoundError(DATASET, "<config.data.path unset>", layout, SOURCE_URL)
     if split == "train":
@@ -548,7 +549,7 @@ def load(config_data, split: str) -> dict:
 
 
 def _train_sequences(root: Path, config_data) -> list[str]:
-    names = config_data.get("sequences", None)
+    names = config_data["sequences"]
     if names is None:
         names = [f"{s}/{q}" for s in TRAIN_SUBJECTS for q in TRAIN_SEQUENCES]
     names = [str(n) for n in names]
@@ -563,9 +564,9 @@ def _train_sequences(root: Path, config_data) -> list[str]:
 
 
 def _load_train(config_data, root: Path, nan_policy: str) -> dict:
-    univ = bool(config_data.get("univ", True))
+    univ = bool(config_data["univ"])
     step = subsample_step(config_data)
-    cameras = config_data.get("cameras", None)
+    cameras = config_data["cameras"]
     cameras = DEFAULT_TRAIN_CAMERAS if cameras is None else tuple(int(c) for c in cameras)
     for ci in cameras:
         if not 0 <= ci < NUM_TRAIN_CAMERAS:
@@ -573,7 +574,7 @@ def _load_train(config_data, root: Path, nan_policy: str) -> dict:
                 f"config.data.cameras: expected indices 0..{NUM_TRAIN_CAMERAS - 1}, "
                 f"got {list(cameras)}"
             )
-    world_up = config_data.get("world_up", "auto")
+    world_up = config_data["world_up"]
     check_option("world_up", world_up, WORLD_UP_CHOICES)
     key3d = "univ_annot3" if univ else "annot3"
     drops = {
@@ -655,15 +656,15 @@ def calibration_for_sequence(name: str, root: Path, calib_dir=None) -> tuple[dic
 
 
 def _load_test(config_data, path: Path, nan_policy: str) -> dict:
-    univ = bool(config_data.get("univ", True))
+    univ = bool(config_data["univ"])
     step = subsample_step(config_data)
-    test_up = config_data.get("test_up", "calib")
+    test_up = config_data["test_up"]
     check_option("test_up", test_up, TEST_UP_CHOICES)
-    intrinsics = config_data.get("test_intrinsics", "fit")
+    intrinsics = config_data["test_intrinsics"]
     check_option("test_intrinsics", intrinsics, TEST_INTRINSICS_CHOICES)
-    calib_dir = config_data.get("test_calib_dir", None)
+    calib_dir = config_data["test_calib_dir"]
     root = find_test_root(path)
-    names = [str(n) for n in (config_data.get("sequences", None) or TEST_SEQUENCES)]
+    names = [str(n) for n in (config_data["sequences"] or TEST_SEQUENCES)]
     for n in names:
         if n not in TEST_IMAGE_SIZE:
             raise ValueError(

@@ -46,7 +46,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from epoch_jax import keypoints
+from epoch_jax import imaging, keypoints
 from epoch_jax.camera import Camera
 from epoch_jax.data import cameras, mocap, render, synthetic
 from epoch_jax.data.splits import dataset_split
@@ -112,6 +112,38 @@ def default_data_config() -> ml_collections.ConfigDict:
             "mode_weights": synthetic.DEFAULT_MODE_WEIGHTS,
         }
     )
+    # The dataset readers' options (h36m, mpi_inf_3dhp, 3dpw; see their `load` docstrings).
+    cfg.subsample = 1  # keep every k-th frame
+    cfg.input_2d = "gt"  # Human3.6M 2D: "gt", "cpn" (detections), "projected" (h36m.py)
+    cfg.subjects = None  # Human3.6M subjects to read; None: the split's (h36m.SPLIT_SUBJECTS)
+    cfg.actions = None  # Human3.6M actions to keep; None: every action
+    # Camera indices to read (Human3.6M 0..3, MPI-INF-3DHP training 0..13); None: the
+    # dataset's default set (every H36M camera, mpi_inf_3dhp.DEFAULT_TRAIN_CAMERAS).
+    cfg.cameras = None
+    cfg.sequences = None  # MPI-INF-3DHP / 3DPW sequence names; None: the split's
+    cfg.world_up = "auto"  # 3DHP training / 3DPW world up: "auto" (estimated) or "+z", "-y", ...
+    cfg.up_snap_deg = 10.0  # 3DPW: an estimated up this close to a world axis is that axis
+    cfg.univ = True  # MPI-INF-3DHP ground truth: univ_annot3 (True) or annot3
+    cfg.test_up = "calib"  # MPI-INF-3DHP test up: "calib" or "pose" (mpi_inf_3dhp.py)
+    cfg.test_intrinsics = "fit"  # MPI-INF-3DHP test intrinsics: "fit" or "calib"
+    cfg.test_calib_dir = None  # folder of the test cameras' calibration; None: built in
+    return cfg
+
+
+def default_image_data_config() -> ml_collections.ConfigDict:
+    """Every data field of RegNet's image sets (`make_image_data`, `configs/regnet.py`): the
+    lifting data's (the readers of the labels) and the crops'."""
+    cfg = default_data_config()
+    cfg.name = "synthetic_images"  # one of IMAGE_DATASETS
+    # Synthetic crops per split; 0: none (the split cannot be made).
+    cfg.num_train, cfg.num_val, cfg.num_test = 0, 0, 0
+    cfg.crop_size = 224  # S: the square crop fed to the encoder (the paper's)
+    cfg.box_margin = imaging.DEFAULT_MARGIN  # box half side / the pose's extent
+    cfg.num_threads = 4  # image decoding threads (images.ImageCrops)
+    cfg.image_root = ""  # Human3.6M images: the folder holding images/ (data/images.py)
+    cfg.image_layout = "mmpose"  # Human3.6M images: "mmpose" or a str.format template
+    # The synthetic image set (`synthetic_images.default_config()` fields); None: those.
+    cfg.synthetic_images = None
     return cfg
 
 
@@ -121,13 +153,16 @@ def _get(cfg: Any, name: str, default=None):
     return getattr(cfg, name, default)
 
 
-def resolve_config(config_data) -> dict:
-    """`default_data_config()` as a plain dict, overridden by the fields `config_data` has.
+def resolve_config(config_data, defaults: ml_collections.ConfigDict | None = None) -> dict:
+    """`defaults` (`default_data_config()` unless given) as a plain dict, overridden by the
+    fields `config_data` has: the one place a data field gets its default.
 
     Model configs may carry only the fields they change (e.g. `name` and `val_split`);
     nested groups (`split`, `random_cameras`, `camera_noise`, `synthetic`) merge key by key.
+    The loaders read the fields of the result (a missing one is a KeyError naming it); a
+    caller of a loader that has only some fields resolves them here first.
     """
-    resolved = default_data_config().to_dict()
+    resolved = (default_data_config() if defaults is None else defaults).to_dict()
     for key in list(resolved) + [k for k in _keys(config_data) if k not in resolved]:
         value = _get(config_data, key)
         if value is None:
@@ -234,7 +269,7 @@ def _log_drops(name: str, split: str, drops: Mapping[str, int] | None) -> None:
 
 
 def _path_note(cfg: dict) -> str:
-    return f", path {cfg['path']!r}" if cfg.get("path") else ""
+    return f", path {cfg['path']!r}" if cfg["path"] else ""
 
 
 def make_lifting_data(config_data, split: str, *, return_report: bool = False):
@@ -261,7 +296,7 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
     sid = _split_id(split)
     if name in _LOADER_MODULES:
         module = importlib.import_module(_LOADER_MODULES[name])
-        data = dict(module.load(config_data, split))
+        data = dict(module.load(cfg, split))
         # Reports are not per-frame arrays: keep them out of the batched pytree.
         drops = data.pop("drops", None) or data.pop("report", None)
         data.pop("report", None)
@@ -329,17 +364,24 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
 # ----------------------------------------------------------------------------- images
 
 
+def resolve_image_config(config_data) -> ml_collections.ConfigDict:
+    """`config_data` over `default_image_data_config()`, as a ConfigDict (what the image
+    readers read)."""
+    return ml_collections.ConfigDict(resolve_config(config_data, default_image_data_config()))
+
+
 def make_image_data(config_data, split: str) -> dict:
     """RegNet's dataset for a split: `config_data.name` in `IMAGE_DATASETS`.
 
     Returns the pytree of `data.images` (module docstring, "Readers") with the "drops" report
     removed (logged).
     """
-    name = config_data.get("name", "synthetic_images")
+    cfg = resolve_image_config(config_data)
+    name = cfg.name
     if name not in _IMAGE_READERS:
         raise ValueError(f"config.data.name: expected one of {IMAGE_DATASETS}, got {name!r}")
     module, function = _IMAGE_READERS[name]
-    data = getattr(importlib.import_module(module), function)(config_data, split)
+    data = getattr(importlib.import_module(module), function)(cfg, split)
     drops = data.pop("drops", None)
     if drops:
         log.info("%s/%s image set: %s", name, split, drops)

@@ -26,7 +26,7 @@ licensed SMPL model and is not done here, so numbers are not comparable to that 
 
 World frame: the readme does not state the world's vertical axis. Per sequence, the loader
 estimates it as the mean pelvis->neck direction of all actors over the valid frames; if that
-lies within `up_snap_deg` (default `UP_SNAP_DEG`) of a world axis, the axis itself is taken
+lies within `config.data.up_snap_deg` degrees of a world axis, the axis itself is taken
 (a gravity-aligned world), otherwise the estimate. `world_up="+y"` etc. forces an axis. The
 world is then rotated (smallest rotation, same for every frame of the sequence) so that the up
 direction becomes +z; the origin is kept, so the floor is not at z = 0.
@@ -112,8 +112,6 @@ HEAD_TOP_OFFSET_MM = 100.0
 # 3DPW's phone videos are 1080x1920 portrait or 1920x1080 landscape (W, H) (unverified: read
 # from imageFiles when present; this is the fallback, chosen by the principal point).
 IMAGE_SIZES: tuple[tuple[int, int], ...] = ((1080, 1920), (1920, 1080))
-# An estimated up direction this close to a world axis is taken to be that axis.
-UP_SNAP_DEG = 10.0
 
 DROP_CAMPOSE_INVALID = "campose_invalid"
 DROP_NONFINITE_CAMERA = "nonfinite_camera"
@@ -217,11 +215,11 @@ def estimate_up(joints: list[np.ndarray], valid: list[np.ndarray]) -> np.ndarray
 
 def world_up(seq: dict, config_data, path) -> tuple[np.ndarray, str]:
     """The sequence's world up direction (3,) and how it was chosen (for the log)."""
-    choice = config_data.get("world_up", "auto")
+    choice = config_data["world_up"]
     check_option("world_up", choice, WORLD_UP_CHOICES)
     if choice != "auto":
         return axis_vector(choice), f"config world_up={choice}"
-    snap = float(config_data.get("up_snap_deg", UP_SNAP_DEG))
+    snap = float(config_data["up_snap_deg"])
     try:
         est = estimate_up(seq["joints"], seq["campose_valid"])
     except ValueError as err:
@@ -269,7 +267,8 @@ def load(config_data, split: str) -> dict:
       config_data: `config.data` with `path` (the 3DPW root holding `sequenceFiles/`, that
         folder itself, a split folder or one .pkl) and the options `subsample` (frame step,
         default 1), `sequences` (names to keep, default all), `world_up` ("auto" or an axis
-        like "-y"), `up_snap_deg` (default `UP_SNAP_DEG`), `nan_policy` ("error" | "drop").
+        like "-y"), `up_snap_deg`, `nan_policy` ("error" | "drop"): every field of
+        `data.pipeline.default_data_config()` (`pipeline.resolve_config` fills a partial one).
       split: "train", "validation" (or "val") or "test".
 
     Returns:
@@ -281,14 +280,14 @@ def load(config_data, split: str) -> dict:
     """
     split = dataset_split(config_data, split)
     check_option("split", split, tuple(SPLIT_FOLDERS))
-    nan_policy = config_data.get("nan_policy", "error")
+    nan_policy = config_data["nan_policy"]
     check_option("nan_policy", nan_policy, NAN_POLICIES)
     step = subsample_step(config_data)
-    path = config_data.get("path", None)
-    if path is None:
+    path = config_data["path"]
+    if not path:
         raise DatasetNotFoundError(DATASET, "<config.data.path unset>", EXPECTED_LAYOUT, SOURCE_URL)
     files, root = sequence_files(Path(path).expanduser(), split)
-    wanted = config_data.get("sequences", None)
+    wanted = config_data["sequences"]
     if wanted is not None:
         wanted = [str(w) for w in wanted]
         unknown = sorted(set(wanted) - {f.stem for f in files})

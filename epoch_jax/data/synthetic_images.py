@@ -88,11 +88,6 @@ def default_config(image_px: int = 256) -> ml_collections.ConfigDict:
     return cfg
 
 
-def _cfg(config_data, name, default=None):
-    value = config_data.get(name, default) if hasattr(config_data, "get") else default
-    return default if value is None else value
-
-
 def _to_cv(points: np.ndarray) -> np.ndarray:
     """(..., 2) continuous px (pixel i covers [i, i+1)) -> OpenCV fixed point (centres at i)."""
     return np.round((np.asarray(points, np.float64) - 0.5) * _SUBPIXEL).astype(np.int32)
@@ -228,18 +223,19 @@ def make_image_set(config_data, split: str) -> dict:
 
     Args:
       config_data: `config.data` with `seed`, `num_<split>` (number of images), `crop_size`,
-        `box_margin` and `synthetic_images` (`default_config()` fields).
+        `box_margin` and `synthetic_images` (`default_config()` fields; None: those): every
+        field of `data.pipeline.default_image_data_config()` (`pipeline.resolve_image_config`).
       split: "train", "val" or "test" (independent poses, cameras and images).
     """
     if split not in _SPLIT_IDS:
         raise ValueError(f"split: expected one of {tuple(_SPLIT_IDS)}, got {split!r}")
-    n = int(_cfg(config_data, f"num_{split}", 0))
+    n = int(config_data[f"num_{split}"])
     if n < 1:
         raise ValueError(f"config.data.num_{split}: expected a positive image count, got {n}")
-    seed = int(_cfg(config_data, "seed", 0))
-    crop_size = int(_cfg(config_data, "crop_size", 64))
-    margin = float(_cfg(config_data, "box_margin", imaging.DEFAULT_MARGIN))
-    cfg = _cfg(config_data, "synthetic_images", None) or default_config()
+    seed = int(config_data["seed"])
+    crop_size = int(config_data["crop_size"])
+    margin = float(config_data["box_margin"])
+    cfg = config_data["synthetic_images"] or default_config()
     image_size = np.asarray(cfg.image_size, np.float32)
     sid = _SPLIT_IDS[split]
     rng = np.random.default_rng([seed, sid, 11])

@@ -29,12 +29,9 @@ from epoch_jax.evaluation import datasets, loop, protocols, reports
 
 EVAL_DIR = "eval"  # WORKDIR/eval/
 
-# Loader options that `pipeline.default_data_config()` does not list, settable from the
-# command line (unset: the loader's default). See the loaders' `load` docstrings.
+# Image readers' options that `pipeline.default_data_config()` does not list, settable from
+# the command line (unset: `pipeline.default_image_data_config()`'s value).
 LOADER_OPTIONS = {
-    "input_2d": str,  # Human3.6M 2D: "gt" (default), "cpn" (detections), "projected"
-    "subsample": int,  # keep every k-th frame (all loaders; default 1)
-    "univ": bool,  # MPI-INF-3DHP ground truth: univ_annot3 (default True) or annot3
     "image_root": str,  # Human3.6M images: the folder holding images/ (data/images.py)
     "image_layout": str,  # Human3.6M images: "mmpose" or a str.format template
 }

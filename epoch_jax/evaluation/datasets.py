@@ -31,10 +31,10 @@ def load_data(config_data, split: str | None = None) -> dict[str, Any]:
       `epoch_jax.data.errors.DatasetNotFoundError` / `DatasetFormatError` from the loaders.
     """
     cfg = config_data.to_dict() if hasattr(config_data, "to_dict") else dict(config_data)
-    # Unset options (None) and an empty path take the loaders' defaults; without a path the
-    # loaders say "config.data.path unset" rather than "not found at '.'".
+    # Unset options (None) and an empty path take `pipeline.default_data_config()`'s values;
+    # without a path the mocap reader says "config.data.path unset" (below).
     cfg = {k: v for k, v in cfg.items() if v is not None and not (k == "path" and v == "")}
-    protocol = get_protocol(cfg.get("name", "synthetic"))
+    protocol = get_protocol(pipeline.resolve_config(cfg)["name"])
     split = protocol.split if split in (None, "") else split
     if protocol.name == "mocap":
         if "path" not in cfg:
@@ -82,7 +82,7 @@ def load_image_data(config_data, split: str | None = None) -> dict[str, Any]:
     prediction.
     """
     cfg = config_data.to_dict() if hasattr(config_data, "to_dict") else dict(config_data)
-    protocol = get_protocol(cfg.get("name", "synthetic_images"))
+    protocol = get_protocol(pipeline.resolve_image_config(cfg).name)
     if protocol.name not in pipeline.IMAGE_DATASETS:
         raise ValueError(
             f"dataset {protocol.name!r} has no images here: expected one of "
