@@ -196,11 +196,11 @@ def default_template_m() -> tuple[float, ...]:
 
 def build(encoder_config: Any, num_joints: int = skeleton.NUM_JOINTS) -> RegNet:
     """The RegNet module for an encoder config (`stage_sizes`, `width`, `dtype`)."""
-    get = lambda name, default: resnet._config_get(encoder_config, name, default)
+    cfg = resnet.resolve_encoder_config(encoder_config)
     return RegNet(
-        stage_sizes=tuple(get("stage_sizes", resnet.RESNET50_STAGE_SIZES)),
-        width=int(get("width", resnet.RESNET50_WIDTH)),
-        dtype=precision.compute_dtype(get("dtype", "auto")),
+        stage_sizes=tuple(cfg["stage_sizes"]),
+        width=int(cfg["width"]),
+        dtype=precision.compute_dtype(cfg["dtype"]),
         num_joints=num_joints,
         template_m=default_template_m() if num_joints == skeleton.NUM_JOINTS else None,
     )

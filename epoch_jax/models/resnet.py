@@ -211,12 +211,31 @@ def variable_shapes(model: ResNet) -> dict:
     return jax.eval_shape(lambda x: model.init(jax.random.key(0), x), dummy)
 
 
-def _config_get(config: Any, name: str, default: Any) -> Any:
+def default_encoder_config() -> dict[str, Any]:
+    """Every field of an encoder config (`configs/regnet.py`'s `config.encoder`)."""
+    return {
+        "stage_sizes": RESNET50_STAGE_SIZES,  # residual blocks per stage (ResNet-50)
+        "width": RESNET50_WIDTH,  # channels of the first stage
+        "dtype": "auto",  # compute dtype; 'auto': bf16 on GPU/TPU, float32 on CPU
+        "weights_path": "",  # a file written by `convert_torch`; '' or None: random init
+    }
+
+
+def resolve_encoder_config(config: Any) -> dict[str, Any]:
+    """`default_encoder_config()` overridden by the fields `config` sets (a ConfigDict, a
+    mapping, an object with those attributes, or None); a field set to None keeps its
+    default."""
+    resolved = default_encoder_config()
     if config is None:
-        return default
-    if isinstance(config, Mapping):
-        return config.get(name, default)
-    return getattr(config, name, default)
+        return resolved
+    for name in resolved:
+        if isinstance(config, Mapping) or hasattr(config, "keys"):
+            value = config[name] if name in config else None
+        else:
+            value = getattr(config, name, None)
+        if value is not None:
+            resolved[name] = value
+    return resolved
 
 
 def init_resnet(
@@ -225,10 +244,9 @@ def init_resnet(
     """Build the encoder and its variables: converted weights if given, else random init.
 
     Args:
-      config: the encoder's config (a ConfigDict, a mapping or None); optional fields
-        `stage_sizes` (default ResNet-50), `width` (64), `dtype` ('auto': bf16 on GPU/TPU,
-        float32 on CPU) and `weights_path` (a file written by `convert_torch`; '' or None
-        means random init).
+      config: the encoder's config (a ConfigDict, a mapping or None): any of the fields of
+        `default_encoder_config()` (`stage_sizes`, `width`, `dtype`, `weights_path`), the
+        others take their defaults there (`resolve_encoder_config`).
       key: PRNG key for the random init (unused when weights are loaded).
       weights_path: overrides `config.weights_path` when given.
 
@@ -239,13 +257,14 @@ def init_resnet(
       FileNotFoundError: the weights file does not exist.
       ValueError: the file's keys or shapes do not match the configured architecture.
     """
+    cfg = resolve_encoder_config(config)
     model = ResNet(
-        stage_sizes=tuple(_config_get(config, "stage_sizes", RESNET50_STAGE_SIZES)),
-        width=int(_config_get(config, "width", RESNET50_WIDTH)),
-        dtype=precision.compute_dtype(_config_get(config, "dtype", "auto")),
+        stage_sizes=tuple(cfg["stage_sizes"]),
+        width=int(cfg["width"]),
+        dtype=precision.compute_dtype(cfg["dtype"]),
         param_dtype=precision.PARAM_DTYPE,
     )
-    path = weights_path if weights_path is not None else _config_get(config, "weights_path", None)
+    path = weights_path if weights_path is not None else cfg["weights_path"]
     if not path:
         message = (
             "ResNet encoder is RANDOMLY INITIALISED: no weights_path was given, so RegNet "
