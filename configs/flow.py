@@ -71,6 +71,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.train.log_every = 100
     config.train.eval_every = 1000
     config.train.ckpt_every = 5000
+    config.train.keep_checkpoints = 3  # the newest complete checkpoints kept
     config.train.eval_batch_size = 4096
 
     # The NF loss scaling stored with the prior (flows.nf_nll_range): quantiles of -log p on

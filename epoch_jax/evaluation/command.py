@@ -29,9 +29,12 @@ from epoch_jax.evaluation import datasets, loop, protocols, reports
 
 EVAL_DIR = "eval"  # WORKDIR/eval/
 
-# Image readers' options that `pipeline.default_data_config()` does not list, settable from
-# the command line (unset: `pipeline.default_image_data_config()`'s value).
+# Loader options settable from the command line, unset (None) unless given: the run's value,
+# else the default of `pipeline.default_data_config()` / `default_image_data_config()`.
 LOADER_OPTIONS = {
+    "input_2d": str,  # Human3.6M 2D: "gt", "cpn" (detections), "projected"
+    "subsample": int,  # keep every k-th frame (all loaders)
+    "univ": bool,  # MPI-INF-3DHP ground truth: univ_annot3 (True) or annot3
     "image_root": str,  # Human3.6M images: the folder holding images/ (data/images.py)
     "image_layout": str,  # Human3.6M images: "mmpose" or a str.format template
 }
@@ -64,14 +67,15 @@ class EvalRequest:
 def default_config() -> config_dict.ConfigDict:
     """What `--config.*` overrides: `{"data": pipeline.default_data_config()}`, with `split` a
     single name ("" for the protocol's split) instead of the training roles' mapping, and
-    the `LOADER_OPTIONS`."""
+    the `LOADER_OPTIONS` unset (placeholders)."""
     data = config_dict.ConfigDict(pipeline.default_data_config().to_dict())
     with data.unlocked():
         del data["split"]
         data.split = ""
         for name, kind in LOADER_OPTIONS.items():
-            if name not in data:
-                data[name] = config_dict.placeholder(kind)
+            if name in data:
+                del data[name]
+            data[name] = config_dict.placeholder(kind)
     return config_dict.ConfigDict({"data": data})
 
 

@@ -306,9 +306,9 @@ def describe_run(
         elif name == "3dpw":  # it publishes no 17-joint 2D (`data.pw3d`)
             source = f"2D: {_INPUT_2D['projected']}"
         else:
-            kind = cfg.get("input_2d") or "gt"
+            kind = cfg["input_2d"]
             source = f"2D: {_INPUT_2D.get(kind, repr(kind))}"
-        noisy = {k: v for k, v in dict(cfg.get("camera_noise") or {}).items() if v}
+        noisy = {k: v for k, v in cfg["camera_noise"].items() if v}
         cams = "the dataset's" if rig is None else "the rendering ones"
         if noisy:
             cams = "perturbed (" + ", ".join(f"{k}={v}" for k, v in sorted(noisy.items())) + ")"
