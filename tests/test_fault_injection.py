@@ -236,7 +236,7 @@ def test_fit_removes_stale_temporary_step_directories(tmp_path):
 
     config = ml_collections.ConfigDict({"seed": 0, "dtype": "float32"})
     config.train = ml_collections.ConfigDict(
-        dict(steps=2, batch_size=4, log_every=1, eval_every=0, ckpt_every=1)
+        dict(steps=2, batch_size=4, log_every=1, eval_every=0, ckpt_every=1, keep_checkpoints=3)
     )
     config.parallel = sharding.default_parallel_config()
     config.parallel.num_devices = 1

@@ -77,7 +77,9 @@ def _config(**train) -> ml_collections.ConfigDict:
     cfg.seed = 3
     cfg.dtype = "auto"
     cfg.lr = 0.05
-    cadence = dict(steps=6, batch_size=8, log_every=2, eval_every=3, ckpt_every=2)
+    cadence = dict(
+        steps=6, batch_size=8, log_every=2, eval_every=3, ckpt_every=2, keep_checkpoints=3
+    )
     cfg.train = ml_collections.ConfigDict(cadence | train)
     return cfg
 

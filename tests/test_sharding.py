@@ -96,7 +96,9 @@ def task_config(**train) -> ml_collections.ConfigDict:
     cfg.seed = 1
     cfg.dtype = "float32"
     cfg.lr = 0.05
-    cadence = dict(steps=4, batch_size=32, log_every=1, eval_every=0, ckpt_every=2)
+    cadence = dict(
+        steps=4, batch_size=32, log_every=1, eval_every=0, ckpt_every=2, keep_checkpoints=3
+    )
     cfg.train = ml_collections.ConfigDict(cadence | train)
     cfg.parallel = sharding.default_parallel_config()
     return cfg

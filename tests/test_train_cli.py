@@ -26,7 +26,7 @@ def get_config(arg=None):
     c.dtype = "auto"
     c.lr = 0.05
     c.train = ml_collections.ConfigDict(
-        dict(steps=6, batch_size=8, log_every=2, eval_every=0, ckpt_every=2)
+        dict(steps=6, batch_size=8, log_every=2, eval_every=0, ckpt_every=2, keep_checkpoints=3)
     )
     if arg == "short":
         c.train.steps = 2

@@ -137,7 +137,7 @@ class FlowTask:
         prior's coordinates `config.flow.frame` (pixels, or the viewing frame)."""
         frame = config.flow.frame
         train = _poses_2d(pipeline.make_lifting_data(config.data, "train"), "train", frame)
-        val_split = config.data.get("val_split", "val")
+        val_split = config.data.val_split
         val = None
         if val_split:
             val = _poses_2d(pipeline.make_lifting_data(config.data, val_split), val_split, frame)

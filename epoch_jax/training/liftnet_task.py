@@ -277,17 +277,15 @@ class LiftNetTask:
     # ------------------------------------------------------------------ data
     def load_data(self, config: ml_collections.ConfigDict):
         """(train, val) lifting data `{"x2d", "y3d", "cam"}` (`data.pipeline`)."""
-        source = config.data.get("input", "gt")
+        source = config.data.input
         if source not in regnet_inputs.INPUTS:
             raise ValueError(
                 f"config.data.input: expected one of {regnet_inputs.INPUTS}, got {source!r}"
             )
-        val_split = config.data.get("val_split", "val")
+        val_split = config.data.val_split
         splits = ["train", val_split] if val_split else ["train"]
         if source == "regnet":  # one restore of the RegNet run for every split
-            raw = regnet_inputs.lifting_splits(
-                config.data.get("regnet_workdir", ""), splits, progress=True
-            )
+            raw = regnet_inputs.lifting_splits(config.data.regnet_workdir, splits, progress=True)
         else:
             raw = {split: pipeline.make_lifting_data(config.data, split) for split in splits}
         train = _lifting_split(raw["train"], "train")
@@ -323,13 +321,13 @@ class LiftNetTask:
         random cameras, datasets with their own 2D (h36m, 3dhp, 3dpw, RegNet inputs) and
         `quick_rig = ""` use the training 2D poses as they are.
         """
-        quick_rig = config.flow.get("quick_rig", "")
+        quick_rig = config.flow.quick_rig
         if quick_rig not in ("", "random"):
             raise ValueError(f"config.flow.quick_rig: expected '' or 'random', got {quick_rig!r}")
         rig = pipeline.rig_of(config.data)
         # Random rigs already show every view; loaded datasets cannot be re-rendered.
         views_all = (None, "random", "any")
-        if not quick_rig or config.data.get("input", "gt") != "gt" or rig in views_all:
+        if not quick_rig or config.data.input != "gt" or rig in views_all:
             return {"x2d": train["x2d"], "cam": train["cam"]}
         data = config.data.to_dict()
         data.update(rig="random", cameras_per_pose=int(config.flow.quick_cameras_per_pose))

@@ -54,8 +54,7 @@ from epoch_jax.training import distributed, metrics_log, sharding
 from epoch_jax.training.task import Task
 
 # config.train fields every model config must define (all ints; see `fit`).
-TRAIN_FIELDS = ("steps", "batch_size", "log_every", "eval_every", "ckpt_every")
-DEFAULT_KEEP_CHECKPOINTS = 3  # config.train.keep_checkpoints, when a config does not set it
+TRAIN_FIELDS = ("steps", "batch_size", "log_every", "eval_every", "ckpt_every", "keep_checkpoints")
 # Batches copied to the device ahead of the step that uses them (overlaps H2D with compute).
 _PREFETCH = 2
 
@@ -524,7 +523,6 @@ def _train_settings(config: ml_collections.ConfigDict) -> dict[str, int]:
         if field not in config.train:
             raise ValueError(f"the config has no field 'train.{field}' (an int)")
         hp[field] = config.train[field]
-    hp["keep_checkpoints"] = config.train.get("keep_checkpoints", DEFAULT_KEEP_CHECKPOINTS)
     minimum = {"steps": 1, "batch_size": 1, "log_every": 1, "keep_checkpoints": 1}
     for field, value in hp.items():
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum.get(field, 0):

@@ -133,7 +133,7 @@ def camera_metrics(out: regnet.RegNetOutputs, cam_gt, y3d: jax.Array) -> dict[st
 
 def _encoder_config(config: ml_collections.ConfigDict) -> dict:
     enc = dict(config.encoder)
-    if enc.get("dtype", "auto") == "auto":
+    if enc["dtype"] == "auto":
         enc["dtype"] = config.dtype
     return enc
 
@@ -222,7 +222,7 @@ class RegNetTask:
         """(train, val) image sets (`data.pipeline.make_image_data`)."""
         train = pipeline.make_image_data(config.data, "train")
         _check_crops(train, int(config.data.crop_size), "train")
-        val_split = config.data.get("val_split", "val")
+        val_split = config.data.val_split
         val = None
         if val_split:
             val = pipeline.make_image_data(config.data, val_split)
