@@ -9,11 +9,13 @@
 Every row is `python train.py --model=liftnet --config=configs/liftnet.py:mocap` on the CMU
 dev train split through the Human3.6M rig, evaluated on its val split (subject 7) at the last
 step, with the overrides of `ROWS`: our default; each departure switched back to the paper's
-formulation alone; all of them at once ("paper_faithful"); the honest unsupervised setting
-("two_d_only": a prior fitted on nothing but the 2D poses LiftNet trains on, the published
-Human3.6M bone ratios, estimated-camera noise); and the supervised baseline. A row with
-camera noise is evaluated with noisy cameras too (the val split's cameras are perturbed as
-the training ones are, `data.camera_noise`): that is the setting it stands for.
+formulation alone; all of them at once ("paper_faithful"); the `paper` preset's formulation
+("paper_preset": every paper formulation but the two it does not train with, BENCHMARKS.md);
+the honest unsupervised setting ("two_d_only": a prior fitted on nothing but the 2D poses
+LiftNet trains on, the published Human3.6M bone ratios, estimated-camera noise); and the
+supervised baseline. A row with camera noise is evaluated with noisy cameras too (the val
+split's cameras are perturbed as the training ones are, `data.camera_noise`): that is the
+setting it stands for.
 
 Rows share flow priors, each trained once by `train.py --model=flow` (`PRIORS`) instead of
 the preset's in-memory stand-in, so that every row sees the same prior and only one thing
@@ -86,6 +88,10 @@ def _paper_all() -> dict:
 ROWS = {
     "default": ("our default (`mocap` preset)", {}),
     "paper_faithful": ("every departure switched back", _paper_all()),
+    "paper_preset": (
+        "`paper` preset's formulation: all but L2D in px and w_nf = 1",
+        {**_paper_all(), "loss.l2d_unit": "pose", "loss.w_nf": 10.0},
+    ),
     "two_d_only": (
         "2D-only: prior on the rig's 2D, H36M bone ratios, camera noise",
         {"prior": "rig_2d", "loss.bone_prior": "h36m", **_CAMERA_NOISE},
