@@ -130,3 +130,30 @@ def test_gpu_suite_smoke(tmp_path, capsys):
     summary = (tmp_path / "gpu_suite_summary.md").read_text()
     assert "| figure | what | value | compile s | target | met |" in summary
     assert summary in out and "targets are for one H100" in summary
+
+
+def test_paper_departures_rows_are_config_fields():
+    """Every override of benchmarks/paper_departures.py names a field of the `mocap` preset
+    (or a flow config field for the priors), so no row fails after an hour of the others;
+    each single departure changes the default, and "paper_faithful" holds them all."""
+    module = _load("paper_departures")
+    cfg_spec = importlib.util.spec_from_file_location(
+        "cfg_liftnet", BENCH.parent / "configs/liftnet.py"
+    )
+    cfg_module = importlib.util.module_from_spec(cfg_spec)
+    cfg_spec.loader.exec_module(cfg_module)
+    mocap = cfg_module.get_config("mocap")
+    for name, (_, overrides) in module.ROWS.items():
+        for key, value in overrides.items():
+            if key == "prior":
+                assert value in module.PRIORS, name
+                continue
+            current = mocap
+            for part in key.split("."):
+                assert part in current, f"{name}: {key}"
+                current = current[part]
+            if name in module._SINGLE:
+                assert current != value, f"{name}: {key} is already {value} in the default"
+    everything = module.ROWS["paper_faithful"][1]
+    for _, overrides in module._SINGLE.values():
+        assert set(overrides) <= set(everything)
