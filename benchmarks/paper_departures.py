@@ -73,7 +73,7 @@ _SINGLE = {
     "prior_2d": ("4. prior fitted on the rig's 2D only", {"prior": "rig_2d"}),
     "bone_h36m": ("4. bone ratios from Human3.6M (ElePose)", {"loss.bone_prior": "h36m"}),
     "camera_noise": ("5. estimated-camera noise", dict(_CAMERA_NOISE)),
-    "camera_paper": ("6. raw [R|t], f, c, s camera input", {"model.camera_input": "paper"}),
+    "camera_paper": ("6. raw R, t, f, c, s camera input", {"model.camera_input": "paper"}),
 }
 
 

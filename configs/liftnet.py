@@ -9,13 +9,16 @@
   that a weak prior does not rule out). BENCHMARKS.md ("LiftNet on the embedded synthetic
   data", "Which departures from the paper matter") has the measurements behind them.
 - "paper": the paper's formulation and training (Sec. 3-4; the supplementary's weights):
-  dim_l 1024, AdamW lr 2e-4, weight decay 1e-5, batch 256, w_nf = 1, 100 epochs of the
-  Human3.6M training set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the
-  raw [R|t], f, c, s camera input with an image-plane prior, the root depth from the network
-  and re-estimated by the second lift, L2D in pixels, eq. 3's limbs loss, Human3.6M's bone
-  ratios, and the flow prior of a flow run (`flow.workdir`, default workdirs/flow: first
+  dim_l 1024, AdamW lr 2e-4, weight decay 1e-5, batch 256, 100 epochs of the Human3.6M
+  training set (`data.path` = the VideoPose3D npz folder), bf16 compute on GPU, the raw
+  [R|t], f, c, s camera input with an image-plane prior, the root depth from the network and
+  re-estimated by the second lift, eq. 3's limbs loss, Human3.6M's bone ratios, and the flow
+  prior of a flow run on the 2D poses (`flow.workdir`, default workdirs/flow: first
   `python train.py --model=flow --workdir=workdirs/flow --config.data.name=h36m
-  --config.data.path=<the same folder> --config.flow.frame=image`).
+  --config.data.path=<the same folder> --config.flow.frame=image`). It departs from the
+  paper twice, where the paper's setting does not train: w_nf = 10 and L2D in units of the
+  pose's 2D size (below, BENCHMARKS.md). Its absolute size is free (the paper's root depth
+  from the network), so only PA-MPJPE and N-MPJPE are meaningful for it, not MPJPE.
 - "mocap": the mocap npz at `--config.data.path` rendered through the four Human3.6M cameras
   (the placement protocol of `data/render.py`), its train / val splits; a full-size stand-in
   prior (below); otherwise the default's settings.
@@ -92,7 +95,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
 
     # ------------------------------------------------------------------ model
     config.model = ml_collections.ConfigDict()
-    config.model.dim_l = 512  # paper (and the reference benchmark): 1024; see the docstring
+    config.model.dim_l = 512  # the paper gives none; Martinez, ElePose and the reference: 1024
     config.model.num_blocks = 3  # paper: 3 residual blocks
     config.model.negative_slope = 0.01
     config.model.bone_length_mm = _SYNTHETIC_BONE_MM
@@ -115,7 +118,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # ------------------------------------------------------------------ losses
     # Weights of the supplementary: lambda = 10 on L2D and L_bone, 0.1 on L_limbs.
     config.loss = ml_collections.ConfigDict(dict(losses.DEFAULT_WEIGHTS))
-    config.loss.w_nf = 10.0  # paper: 1 (the "paper" preset); see the docstring
+    config.loss.w_nf = 10.0  # the supplementary: 1, which does not train (see the docstring)
     config.loss.bone_prior = "data"  # "h36m", "data" or "batch" (training/liftnet_task.py)
     config.loss.l2d_unit = "pose"  # "pose": in units of the 2D pose's size; "px": the paper's
     config.loss.limbs = "unit"  # "unit": cosines, per-limb fold sign; "paper": eq. 3 as written
@@ -163,13 +166,16 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     if arg == "paper":
         config.data.name = "h36m"
         config.model.dim_l = 1024
-        config.loss.w_nf = losses.DEFAULT_WEIGHTS["w_nf"]
+        # Two departures it cannot train without (BENCHMARKS.md, "Which departures from the
+        # paper matter"): w_nf = 10, not the supplementary's 1, and L2D in units of the 2D
+        # pose's size, not pixels (each alone doubles the error; both: no better than a flat
+        # lift), weightings that the paper's unstated NF scaling and 2D units decide.
+        config.loss.w_nf = 10.0
         config.optim.lr = 2e-4
         config.model.bone_length_mm = liftnet.DEFAULT_BONE_LENGTH_MM
         config.model.camera_input = "paper"  # the raw [R|t], f, c, s of the paper
         config.model.scale = "free"  # Sec. 3.2: the network outputs every depth
         config.model.second_lift_root = "estimate"  # Algorithm 1, step 4
-        config.loss.l2d_unit = "px"  # ||x - x~||_1 on pixels
         config.loss.limbs = "paper"  # eq. 3 as written
         config.flow.frame = "image"
         config.loss.bone_prior = "h36m"

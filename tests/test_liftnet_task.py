@@ -41,12 +41,13 @@ def test_config_fields():
     assert config.camera_model == "full" and config.supervision == "none"
     assert config.optim.weight_decay == 1e-5 and config.flow.workdir == ""
     # The paper's model, optimizer and weights (supplementary): lambda = 10 on L2D and
-    # L_bone, 0.1 on L_limbs, 1 elsewhere.
+    # L_bone, 0.1 on L_limbs, 1 elsewhere, but w_nf = 10, without which it does not train
+    # (BENCHMARKS.md, "Which departures from the paper matter").
     paper = get_config("paper")
     assert paper.model.dim_l == 1024 and paper.model.num_blocks == 3
     assert paper.optim.lr == 2e-4 and paper.optim.weight_decay == 1e-5
     assert {k: paper.loss[k] for k in losses.DEFAULT_WEIGHTS} == {
-        "w_2d": 10.0, "w_3d": 1.0, "w_nf": 1.0, "w_bone": 10.0, "w_limbs": 0.1, "w_def": 1.0
+        "w_2d": 10.0, "w_3d": 1.0, "w_nf": 10.0, "w_bone": 10.0, "w_limbs": 0.1, "w_def": 1.0
     }  # fmt: skip
     assert paper.data.name == "h36m" and paper.flow.workdir and paper.loss.bone_prior == "h36m"
     # The paper's formulations (issue 20; BENCHMARKS.md, "Which departures from the paper
@@ -54,7 +55,7 @@ def test_config_fields():
     formulation = ("model.camera_input", "model.scale", "model.second_lift_root",
                    "loss.l2d_unit", "loss.limbs", "flow.frame")  # fmt: skip
     pick = lambda c: tuple(c[f.split(".")[0]][f.split(".")[1]] for f in formulation)
-    assert pick(paper) == ("paper", "free", "estimate", "px", "paper", "image")
+    assert pick(paper) == ("paper", "free", "estimate", "pose", "paper", "image")
     assert pick(config) == ("invariant", "bone", "first", "pose", "unit", "viewing")
     mocap = get_config("mocap")
     assert mocap.data.name == "mocap"
