@@ -1,0 +1,97 @@
+"""Fixtures of the motion export (issue 25): real motion, a twist-flip case, a crossing pair.
+
+Used by `benchmarks/blender_check.py`, `benchmarks/motion_export_speed.py` and the tests
+(tests/test_motion_files.py, tests/test_tracking.py load this file by path).
+
+- `dev_clip(n)`: n consecutive frames of the CMU dev mocap (../shared/data, H36M-17, mm,
+  z up), the first sequences joined until n frames.
+- `twist_flip_clip(n)`: a smooth synthetic motion built on the rest pose of the dev data's
+  bone lengths: the body turns slowly about the vertical, both arms swing, and both elbows
+  and knees bend and straighten past straight (from 60 deg bent to 8 deg over-extended and
+  back, period 100 frames). The plane of a limb that straightens and over-extends turns
+  round by 180 deg: a solver that takes the twist from that plane alone flips there.
+- `crossing_pair(n, image_size)`: two people walking across a level camera's view in
+  opposite directions at different depths, crossing in the middle; returns their world
+  poses and COCO-17 keypoints per frame (a perfect detector's).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from epoch_jax import animation, camera, keypoints
+
+DEV_NPZ = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu_mocap17_dev.npz"
+
+
+def dev_clip(n: int, path: Path = DEV_NPZ) -> np.ndarray:
+    """(n, 17, 3) mm: the dev mocap's first n frames (its sequences are stored one after the
+    other; the first sequences hold more than 300 frames)."""
+    with np.load(path) as data:
+        poses = data["poses"][:n].astype(np.float64)
+    if len(poses) < n:
+        raise ValueError(f"{path}: {len(poses)} frames, fewer than {n}")
+    return poses
+
+
+def _rot(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(T,) angles (rad) about a unit axis -> (T, 3, 3) rotations (Rodrigues)."""
+    k = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.asarray(angle)[:, None, None]
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)
+
+
+def twist_flip_clip(n: int = 300, lengths: np.ndarray | None = None) -> np.ndarray:
+    """(n, 17, 3) mm: the smooth twist-flip fixture (module docstring)."""
+    if lengths is None:
+        lengths = animation.bone_lengths(dev_clip(300))
+    rest = animation.rest_pose(lengths)
+    t = np.arange(n)
+    bend = np.radians(26.0 + 34.0 * np.cos(2 * np.pi * t / 100.0))  # 60 .. -8 deg
+    pose = np.repeat(rest[None], n, axis=0)
+    length = dict(zip((c for c, _ in animation.skeleton.BONES), lengths))
+
+    def limb(a: int, b: int, c: int, swing_axis, swing, hinge_axis, sign: float):
+        # Upper bone swung from its rest direction; the lower bone bent about the hinge.
+        upper_rest = rest[b] - rest[a]
+        S = _rot(swing_axis, swing)
+        upper = np.einsum("tij,j->ti", S, upper_rest)
+        hinge = np.einsum("tij,j->ti", S, np.asarray(hinge_axis, float))
+        d = upper / np.linalg.norm(upper, axis=-1, keepdims=True)
+        lower = np.stack([_rot(h, [sign * x])[0] @ v for h, x, v in zip(hinge, bend, d)])
+        pose[:, b] = pose[:, a] + upper
+        pose[:, c] = pose[:, b] + length[c] * lower
+
+    swing = np.radians(40.0) * np.sin(2 * np.pi * t / 150.0)
+    # Arms: swung down and forward from the T-pose; elbows bend about the vertical axis
+    # (forearm toward the front). Legs: swung forward; knees bend about the lateral axis.
+    limb(11, 12, 13, [0, 1, 0], np.radians(60.0) + swing, [0, 0, -1], 1.0)
+    limb(14, 15, 16, [0, -1, 0], np.radians(60.0) - swing, [0, 0, 1], 1.0)
+    limb(4, 5, 6, [1, 0, 0], 0.5 * swing, [1, 0, 0], 1.0)
+    limb(1, 2, 3, [1, 0, 0], -0.5 * swing, [1, 0, 0], 1.0)
+    # The whole body turns slowly about the vertical through the pelvis, and walks a little.
+    yaw = _rot([0, 0, 1], np.radians(0.6) * t)
+    root = rest[0]
+    pose = np.einsum("tij,tkj->tki", yaw, pose - root) + root
+    pose[:, :, 0] += 2.0 * t[:, None]
+    return pose
+
+
+def crossing_pair(n: int = 60, image_size=(320, 240)):
+    """Two people crossing (module docstring): (world (2, n, 17, 3) mm, kp (2, n, 17, 2) px,
+    the `camera.from_image_size` camera). Person 0 walks left to right 5 m from the camera,
+    person 1 right to left 7 m away; they overlap in the image around frame n / 2."""
+    clip = dev_clip(2 * n)
+    cam = camera.from_image_size(*image_size)
+    # The camera looks along +y from the origin (from_image_size's level camera).
+    worlds = []
+    for depth, x0, x1, start in ((5000.0, -1800.0, 1800.0, 0), (7000.0, 2500.0, -2500.0, n)):
+        body = clip[start : start + n] - clip[start : start + n, :1] * np.array([1.0, 1.0, 0.0])
+        path = np.stack([np.linspace(x0, x1, n), np.full(n, depth), np.zeros(n)], axis=-1)
+        worlds.append(body + path[:, None, :])
+    world = np.stack(worlds)
+    kp = np.asarray(camera.project(keypoints.coco17_from_h36m(world), cam), np.float32)
+    return world, kp, cam
