@@ -37,6 +37,10 @@ run; default the bundled model), and the outputs are `DIR/photo_epoch.png` (as a
 filled joints drawn as hollow orange circles) and `DIR/photo_epoch.json` (`KEYPOINT_JSON_KEYS`:
 also the keypoints file, the chosen person and its score, the `filled` mask and the camera's
 assumption; the world frame is the camera's gravity-aligned one, z up, floor z = 0).
+
+In both modes `--bvh` / `--glb` also write `DIR/photo_epoch.bvh` / `.glb`: the pose as a
+one-frame animation for animation tools (`epoch_jax.motion_files`; BVH Y up in metres unless
+`--up=z` / `--bvh_units=cm`, glTF metres +Y up; the frame rate `ONE_FRAME_FPS`).
 """
 
 from __future__ import annotations
@@ -52,7 +56,17 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from epoch_jax import camera, cli, end_to_end, in_the_wild, inference, keypoints, skeleton, viz
+from epoch_jax import (
+    camera,
+    cli,
+    end_to_end,
+    in_the_wild,
+    inference,
+    keypoints,
+    motion_files,
+    skeleton,
+    viz,
+)
 from epoch_jax.camera import Camera
 from epoch_jax.data import images as image_data
 from epoch_jax.data.errors import DatasetFormatError
@@ -61,6 +75,10 @@ from epoch_jax.run_files import CheckpointError
 DEFAULT_REGNET_WORKDIR = end_to_end.DEFAULT_REGNET_WORKDIR
 DEFAULT_LIFTNET_WORKDIR = end_to_end.DEFAULT_LIFTNET_WORKDIR
 PNG_SUFFIX = "_epoch.png"
+BVH_SUFFIX = "_epoch.bvh"
+GLB_SUFFIX = "_epoch.glb"
+# A one-frame animation still needs a frame time: the common video rate.
+ONE_FRAME_FPS = 30.0
 JSON_SUFFIX = "_epoch.json"
 EXIT_USAGE = cli.EXIT_USER
 JSON_KEYS = (
@@ -170,6 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"keypoints below this confidence are filled in (default "
         f"{keypoints.DEFAULT_MIN_CONF})",
     )
+    motion = parser.add_argument_group("motion files (a one-frame animation)")
+    motion.add_argument("--bvh", action="store_true", help="also write DIR/<image>_epoch.bvh")
+    motion.add_argument("--glb", action="store_true", help="also write DIR/<image>_epoch.glb")
+    motion.add_argument("--up", choices=motion_files.UP_AXES, default="y", help="BVH up axis")
+    motion.add_argument(
+        "--bvh_units", choices=sorted(motion_files.UNITS_PER_MM), default="m", help="BVH unit"
+    )
     parser.add_argument(
         "--regnet_workdir",
         default=DEFAULT_REGNET_WORKDIR,
@@ -252,8 +277,25 @@ def main(argv: list[str] | None = None) -> dict:
     png, json_path = workdir / (stem + PNG_SUFFIX), workdir / (stem + JSON_SUFFIX)
     plot_estimate(png, image, box, out["pose_world"][0], _camera(out, 0), out["confidence"][0])
     json_path.write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {png} and {json_path}")
-    return {**record, "outputs": {"png": str(png), "json": str(json_path)}}
+    outputs = {"png": str(png), "json": str(json_path)}
+    outputs.update(_write_motion(args, workdir, stem, out["pose_world"][0]))
+    print(f"wrote {', '.join(outputs.values())}")
+    return {**record, "outputs": outputs}
+
+
+def _write_motion(args, workdir: Path, stem: str, pose_world) -> dict:
+    """`--bvh` / `--glb`: the (17, 3) world pose as a one-frame animation; the paths."""
+    outputs, anim = {}, None
+    pose = np.asarray(pose_world, np.float64)[None]
+    if args.bvh:
+        path = workdir / (stem + BVH_SUFFIX)
+        anim = motion_files.to_bvh(path, pose, fps=ONE_FRAME_FPS, up=args.up, units=args.bvh_units)
+        outputs["bvh"] = str(path)
+    if args.glb:
+        path = workdir / (stem + GLB_SUFFIX)
+        motion_files.to_glb(path, pose, fps=ONE_FRAME_FPS, anim=anim)
+        outputs["glb"] = str(path)
+    return outputs
 
 
 def _people_for_image(kind: str, data, image: Path, kp_path: Path):
@@ -347,8 +389,10 @@ def _main_keypoints(parser: argparse.ArgumentParser, args, image: np.ndarray) ->
     )
     plot_estimate(png, image, box, world[0], cam, h36m.conf[0], filled=h36m.filled[0])
     json_path.write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {png} and {json_path}")
-    return {**record, "outputs": {"png": str(png), "json": str(json_path)}}
+    outputs = {"png": str(png), "json": str(json_path)}
+    outputs.update(_write_motion(args, workdir, image_path.stem, world[0]))
+    print(f"wrote {', '.join(outputs.values())}")
+    return {**record, "outputs": outputs}
 
 
 def _to_numpy(out: end_to_end.EpochEstimate) -> dict:

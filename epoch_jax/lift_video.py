@@ -3,6 +3,7 @@
     python -m epoch_jax.lift_video KP_DIR_OR_JSON --out=DIR [--video=in.mp4]
         [--image_size=W,H] [--fps=F] [--smooth=K] [--person=largest|score|N]
         [--fov=DEG] [--pitch=DEG] [--roll=DEG] [--min_conf=0.3] [--liftnet=WORKDIR]
+        [--bvh] [--glb] [--up=y|z] [--bvh_units=m|cm] [--person=all]
 
 Input (`in_the_wild.read_keypoints`): a folder of OpenPose per-frame JSON files (one frame per
 file, in natural name order: OpenPose's `<video>_000000000000_keypoints.json` ...), or a COCO
@@ -38,6 +39,23 @@ Outputs in DIR:
   the 2D keypoints drawn on it, beside the 3D pose seen from the camera's side and from the
   side (orthographic, pelvis-centred, `PANEL_SPAN_MM` tall); filled-in joints are hollow.
 
+- with `--bvh` / `--glb`: `<track>.bvh` / `<track>.glb`, the track's motion for animation
+  tools (`epoch_jax.motion_files`: constant bones, a T-pose rest, the root's path and every
+  joint's rotation; BVH Y up in metres by default, `--up=z`, `--bvh_units=cm`; glTF metres,
+  +Y up; frames without a person interpolated or held, `animation` docstring), at `fps`.
+  The track is `person` for one person per frame.
+
+Several people (`--person=all`): the people of every frame (those with enough keypoints
+above `--min_conf`) are tracked (`epoch_jax.tracking`: Hungarian assignment on box overlap
+and keypoint distance, a track kept through up to `tracking.MAX_GAP_FRAMES` frames without
+its person), and each track `person_K` (K = 0, 1, ... in the order they appear) is lifted and
+written as above with its name in front: `person_K_poses.npz`, `person_K_poses.json`,
+`person_K_skeleton.mp4`, `person_K.bvh`, `person_K.glb`; `tracks.json` lists each track's
+person index per frame. A track's frames without its person are missing (`valid` False).
+
+Keypoints outside the image are lifted as given (the camera sees beyond its frame); a
+non-finite number in a keypoints file is an error naming the file.
+
 Errors the user can fix (a missing or damaged keypoints file, a wrong keypoint count, an
 unreadable video, a frame count that does not match the video, no LiftNet) print one line on
 stderr and exit with status 2 (`epoch_jax.cli`). `main(argv)` returns a summary with the
@@ -57,7 +75,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from epoch_jax import cli, in_the_wild, keypoints, skeleton
+from epoch_jax import cli, in_the_wild, keypoints, motion_files, skeleton, tracking
 from epoch_jax.camera import Camera
 from epoch_jax.data import keypoint_files
 from epoch_jax.data.errors import DatasetFormatError
@@ -101,6 +119,15 @@ def _smooth_window(text: str) -> int:
     return k
 
 
+def _person(text: str) -> str | int:
+    if str(text).strip().lower() == "all":
+        return "all"
+    try:
+        return in_the_wild.parse_person(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{err} (or all)") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog=PROG,
@@ -125,9 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--person",
-        type=in_the_wild.parse_person,
+        type=_person,
         default="largest",
-        help="largest (default), score (the highest-scoring) or N (the N-th in each frame)",
+        help="largest (default), score (the highest-scoring), N (the N-th in each frame) or "
+        "all (every person, tracked across frames)",
     )
     parser.add_argument("--fov", type=float, default=None, help="horizontal field of view, deg")
     parser.add_argument("--pitch", type=float, default=0.0, help="camera tilt below the horizon")
@@ -140,6 +168,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--liftnet", default=None, help="a LiftNet run (default: the bundled model)"
+    )
+    parser.add_argument("--bvh", action="store_true", help="also write DIR/<track>.bvh")
+    parser.add_argument("--glb", action="store_true", help="also write DIR/<track>.glb")
+    parser.add_argument(
+        "--up", choices=motion_files.UP_AXES, default="y", help="the BVH's up axis (default y)"
+    )
+    parser.add_argument(
+        "--bvh_units",
+        choices=sorted(motion_files.UNITS_PER_MM),
+        default="m",
+        help="the BVH's unit (default m)",
     )
     return parser
 
@@ -244,6 +283,34 @@ def choose(people_per_frame, how, min_conf: float):
         if i is not None:
             kp[t], conf[t], person[t], score[t] = people[i].kp, people[i].conf, i, people[i].score
     return kp, conf, person, score
+
+
+def track_people(people_per_frame, min_conf: float) -> np.ndarray:
+    """(K, T) person index of each track per frame (-1: not there), `tracking.track` over
+    the liftable people (`in_the_wild.person_size` > 0)."""
+    frames, index = [], []
+    for people in people_per_frame:
+        ok = [i for i, p in enumerate(people) if in_the_wild.person_size(p, min_conf) > 0]
+        frames.append([(people[i].kp, in_the_wild.visible(people[i], min_conf)) for i in ok])
+        index.append(np.asarray([*ok, -1], np.int64))
+    tracks = tracking.track(frames)
+    if not len(tracks):
+        return tracks
+    # Detection indices within the liftable people -> indices into each frame's people.
+    return np.stack([index[t][row] for t, row in enumerate(tracks.T)], axis=1)
+
+
+def pick(people_per_frame, person: np.ndarray):
+    """`choose`'s arrays for given person indices per frame (T,) (-1: nobody)."""
+    T = len(people_per_frame)
+    kp = np.zeros((T, keypoints.NUM_COCO17, 2), np.float32)
+    conf = np.zeros((T, keypoints.NUM_COCO17), np.float32)
+    score = np.full(T, np.nan, np.float32)
+    for t, i in enumerate(person):
+        if i >= 0:
+            p = people_per_frame[t][i]
+            kp[t], conf[t], score[t] = p.kp, p.conf, p.score
+    return kp, conf, np.asarray(person, np.int64), score
 
 
 def smooth_valid(x: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:
@@ -369,25 +436,58 @@ def run(args) -> dict:
         raise cli.UserError(f"--fps: expected a positive number, got {args.fps}")
 
     people, ids = sequence_people(kind, data, kp_path, video.count if video else None)
-    kp, conf, person, score = choose(people, args.person, args.min_conf)
     T = len(people)
-    h36m = in_the_wild.convert_coco17(kp, conf, args.min_conf)
-    valid = (person >= 0) & np.isfinite(h36m.x2d).all(axis=(-1, -2))
-    if not valid.any():
+    if args.person == "all":
+        rows = track_people(people, args.min_conf)
+        tracks = [(f"person_{k}", pick(people, row)) for k, row in enumerate(rows)]
+    else:
+        tracks = [("person", choose(people, args.person, args.min_conf))]
+    lifts = []
+    for name, (kp, conf, person, score) in tracks:
+        h36m = in_the_wild.convert_coco17(kp, conf, args.min_conf)
+        valid = (person >= 0) & np.isfinite(h36m.x2d).all(axis=(-1, -2))
+        if valid.any():
+            lifts.append((name, h36m, valid, person, score))
+    if not lifts:
         raise cli.UserError(
             f"{kp_path}: no frame of {T} has a person with at least {keypoints.MIN_VISIBLE} "
             f"keypoints above --min_conf={args.min_conf}"
         )
     cam = in_the_wild.make_camera(size, args.fov, args.pitch, args.roll)
     params, meta = in_the_wild.load_lifter(args.liftnet)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    context = {
+        "kp_path": kp_path, "kind": kind, "ids": ids, "size": size, "fps": fps, "cam": cam,
+        "params": params, "meta": meta, "video": video, "out": out,
+    }  # fmt: skip
+    summaries = {}
+    for name, h36m, valid, person, score in lifts:
+        prefix = "" if args.person != "all" else f"{name}_"
+        summaries[name] = _lift_track(args, context, name, prefix, h36m, valid, person, score)
+    if args.person != "all":
+        return summaries["person"]
+    tracks_path = out / "tracks.json"
+    record = {
+        "num_frames": T,
+        "max_gap_frames": tracking.MAX_GAP_FRAMES,
+        "tracks": {name: [int(i) if i >= 0 else None for i in row[2]] for name, row in tracks},
+    }
+    tracks_path.write_text(json.dumps(record) + "\n")
+    print(f"wrote {tracks_path} ({len(summaries)} tracks)")
+    return {"num_frames": T, "tracks": summaries, "outputs": {"tracks": str(tracks_path)}}
 
+
+def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, score) -> dict:
+    """Lift one track's valid frames and write its files (module docstring)."""
+    T, fps, cam, size, out = len(valid), ctx["fps"], ctx["cam"], ctx["size"], ctx["out"]
     x2d = smooth_valid(h36m.x2d, valid, args.smooth)
     x2d[~valid] = np.nan
     world = np.full((T, skeleton.NUM_JOINTS, 3), np.nan, np.float32)
     cam_frame = world.copy()
-    with tqdm(total=int(valid.sum()), desc="lifting", unit="frame", disable=None) as bar:
+    with tqdm(total=int(valid.sum()), desc=f"lifting {name}", unit="frame", disable=None) as bar:
         world[valid], cam_frame[valid] = in_the_wild.lift_batched(
-            params, x2d[valid], cam, bar.update
+            ctx["params"], x2d[valid], cam, bar.update
         )
     filled = np.where(valid[:, None], h36m.filled, True)
     conf_out = np.where(valid[:, None], h36m.conf, 0.0).astype(np.float32)
@@ -409,22 +509,23 @@ def run(args) -> dict:
         "fps": np.float32(fps),
         "smooth": np.int64(args.smooth),
     }
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    npz_path, json_path, mp4_path = out / "poses.npz", out / "poses.json", out / "skeleton.mp4"
+    npz_path = out / f"{prefix}poses.npz"
+    json_path, mp4_path = out / f"{prefix}poses.json", out / f"{prefix}skeleton.mp4"
     np.savez(npz_path, **result)
 
     def per_frame(a):
         return [a[t].tolist() if valid[t] else None for t in range(T)]
 
+    meta = ctx["meta"]
     record = {
-        "keypoints": {"path": str(kp_path), "format": kind},
+        "keypoints": {"path": str(ctx["kp_path"]), "format": ctx["kind"]},
         "video": str(args.video) if args.video else None,
+        "track": name,
         "num_frames": T,
         "fps": float(fps),
         "smooth": int(args.smooth),
         "joint_names": list(skeleton.JOINT_NAMES),
-        "frame_ids": ids,
+        "frame_ids": ctx["ids"],
         "valid": valid.tolist(),
         "person": [int(p) if p >= 0 else None for p in person],
         "score": [float(s) if valid[t] else None for t, s in enumerate(score)],
@@ -438,13 +539,23 @@ def run(args) -> dict:
     }
     json_path.write_text(json.dumps(record) + "\n")
     with tqdm(total=T, desc="rendering", unit="frame", disable=None) as bar:
-        render(mp4_path, result, cam, video, fps, bar.update)
-    print(f"wrote {npz_path}, {json_path} and {mp4_path} ({int(valid.sum())} of {T} frames)")
-    return {
-        "num_frames": T,
-        "num_valid": int(valid.sum()),
-        "outputs": {"npz": str(npz_path), "json": str(json_path), "mp4": str(mp4_path)},
-    }
+        render(mp4_path, result, cam, ctx["video"], fps, bar.update)
+    outputs = {"npz": str(npz_path), "json": str(json_path), "mp4": str(mp4_path)}
+    if args.bvh or args.glb:
+        anim = None
+        if args.bvh:
+            bvh_path = out / f"{name}.bvh"
+            anim = motion_files.to_bvh(
+                bvh_path, world, valid, fps=fps, up=args.up, units=args.bvh_units
+            )
+            outputs["bvh"] = str(bvh_path)
+        if args.glb:
+            glb_path = out / f"{name}.glb"
+            motion_files.to_glb(glb_path, world, valid, fps=fps, anim=anim)
+            outputs["glb"] = str(glb_path)
+    written = ", ".join(outputs.values())
+    print(f"wrote {written} ({int(valid.sum())} of {T} frames)")
+    return {"num_frames": T, "num_valid": int(valid.sum()), "outputs": outputs}
 
 
 def main(argv: list[str] | None = None) -> dict:

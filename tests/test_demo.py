@@ -271,3 +271,24 @@ def test_keypoints_mode_error_exits(runs, photo, kp_files, tmp_path, capsys, mon
     err = _exit_message(capsys, argv)
     assert "no LiftNet" in err and "--liftnet=WORKDIR" in err
     assert not list(tmp_path.glob("*_epoch.*"))  # nothing written on an error
+
+
+def test_demo_writes_one_frame_motion_files(runs, photo, kp_files, tmp_path):
+    """Issue 25: --bvh / --glb in both modes, one frame each, the JSON's pose."""
+    from epoch_jax import animation, motion_files
+    from epoch_jax.data import bvh
+
+    record = demo.main(_argv(runs, photo[0], tmp_path / "regnet", "--bvh", "--glb"))
+    assert record["outputs"]["bvh"] == str(tmp_path / "regnet" / "person_epoch.bvh")
+    assert (tmp_path / "regnet" / "person_epoch.glb").stat().st_size > 1000
+    record = demo.main(_kp_argv(runs, photo, kp_files["coco"], tmp_path / "kp", "--bvh"))
+    path = tmp_path / "kp" / "person_epoch.bvh"
+    assert "Frames: 1\n" in path.read_text() and "glb" not in record["outputs"]
+    skel, motion, _ = bvh.parse_bvh(path)
+    pos, _ = bvh.forward_kinematics(skel, motion)
+    idx = [skel.names.index(animation.RIG_NAMES[k] + ("_End" if end else ""))
+           for k, end in animation.H36M_IN_RIG]  # fmt: skip
+    joints = pos[0, idx] @ motion_files.axis_matrix("y") * 1000.0
+    # The lifted pose with its left and right bones made equal (animation.bone_lengths).
+    want = animation.solve(np.asarray(record["pose_world_mm"])[None]).constant_joints[0]
+    np.testing.assert_allclose(joints, want, atol=0.01)

@@ -270,3 +270,96 @@ def test_python_m_entry_point(tmp_path):
         "python -m epoch_jax.lift_video: error: nope.json: no such keypoints file or folder"
     ]
     assert not (tmp_path / "out").exists()
+
+
+# ----------------------------------------------------------------------------- issue 25
+def _motion_fixtures():
+    import importlib.util
+
+    path = REPO / "benchmarks" / "motion_fixtures.py"
+    spec = importlib.util.spec_from_file_location("motion_fixtures", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _bvh_joints(path) -> np.ndarray:
+    """data/bvh.py's reading of an exported BVH (Y up, metres) as H36M joints, world mm."""
+    from epoch_jax import animation, motion_files
+    from epoch_jax.data import bvh
+
+    skel, motion, _ = bvh.parse_bvh(path)
+    pos, _ = bvh.forward_kinematics(skel, motion)
+    idx = [skel.names.index(animation.RIG_NAMES[k] + ("_End" if end else ""))
+           for k, end in animation.H36M_IN_RIG]  # fmt: skip
+    return pos[:, idx] @ motion_files.axis_matrix("y") * 1000.0
+
+
+def test_bvh_and_glb_beside_the_poses(liftnet_run, files, tmp_path):
+    from epoch_jax import animation
+
+    summary = _run(liftnet_run, files["coco"], f"--video={files['video']}", f"--out={tmp_path}",
+                   "--bvh", "--glb")  # fmt: skip
+    assert summary["outputs"]["bvh"] == str(tmp_path / "person.bvh")
+    assert (tmp_path / "person.glb").stat().st_size > 1000
+    out = np.load(tmp_path / "poses.npz")
+    text = (tmp_path / "person.bvh").read_text()
+    assert f"Frames: {T}\nFrame Time: 0.10000000" in text and "nan" not in text.lower()
+    # The frames without a person are filled in; FK gives the constant-bone skeleton.
+    anim = animation.solve(out["pose_world"], out["valid"])
+    assert anim.filled.tolist() == [not v for v in EXPECTED_VALID]
+    np.testing.assert_allclose(_bvh_joints(tmp_path / "person.bvh"), anim.constant_joints,
+                               atol=0.01)  # fmt: skip
+
+
+def test_every_person_tracked_across_a_crossing(liftnet_run, tmp_path):
+    fx = _motion_fixtures()
+    n, size = 24, (320, 240)
+    _, kp, _ = fx.crossing_pair(n, size)
+    conf = np.full(17, 0.9, np.float32)
+    # The detector lists the pair in an order that changes from frame to frame; person 1 is
+    # missed for 3 frames after the crossing.
+    entries = [coco_entry(t, kp[p, t], conf, 0.9) for t in range(n)
+               for p in ((0, 1) if t % 3 else (1, 0)) if not (p == 1 and 14 <= t < 17)]  # fmt: skip
+    path = write_json(tmp_path / "pair.json", entries)
+    out = tmp_path / "out"
+    summary = _run(liftnet_run, path, f"--out={out}", "--image_size=320,240", "--person=all",
+                   "--bvh", "--fps=25")  # fmt: skip
+    assert sorted(summary["tracks"]) == ["person_0", "person_1"]
+    record = json.loads((out / "tracks.json").read_text())
+    order = [[p for p in ((0, 1) if t % 3 else (1, 0)) if not (p == 1 and 14 <= t < 17)]
+             for t in range(n)]  # fmt: skip
+    # Frame 0 lists person 1 first: track 0 is person 1 in every frame it is seen.
+    seen = {name: {order[t][i] for t, i in enumerate(row) if i is not None}
+            for name, row in record["tracks"].items()}  # fmt: skip
+    assert seen == {"person_0": {1}, "person_1": {0}}
+    assert [record["tracks"]["person_0"][t] for t in (14, 15, 16)] == [None] * 3
+    track = np.load(out / "person_0_poses.npz")  # person 1 keeps track 0 across the gap
+    assert track["valid"].sum() == n - 3 and not track["valid"][14:17].any()
+    for name in ("person_0", "person_1"):
+        assert (out / f"{name}_poses.json").is_file() and (out / f"{name}_skeleton.mp4").is_file()
+        assert "Frames: 24\nFrame Time: 0.04000000" in (out / f"{name}.bvh").read_text()
+
+
+def test_one_frame_and_bad_motion_flags(liftnet_run, files, clip, tmp_path, capfd):
+    kp, conf, _ = clip
+    one = write_json(tmp_path / "one.json", [coco_entry(0, kp[0], conf[0], 0.9)])
+    summary = _run(liftnet_run, one, f"--out={tmp_path / 'one'}", "--image_size=64,48", "--glb",
+                   "--bvh", "--up=z", "--bvh_units=cm")  # fmt: skip
+    assert summary["num_frames"] == 1
+    text = (tmp_path / "one" / "person.bvh").read_text()
+    assert "Frames: 1\n" in text and "Zrotation Xrotation Yrotation" in text
+    lift = f"--liftnet={liftnet_run}"
+    err = _exit_message(capfd, [one, f"--out={tmp_path / 'x'}", "--image_size=64,48", "--up=x",
+                                lift])  # fmt: skip
+    assert "--up" in err and "invalid choice" in err
+    err = _exit_message(capfd, [one, f"--out={tmp_path / 'x'}", "--image_size=64,48",
+                                "--person=everyone", lift])  # fmt: skip
+    assert "--person" in err and "(or all)" in err
+    # Nobody liftable in any frame, with --person=all: the one-line error, no file.
+    few = np.r_[np.ones(2), np.zeros(15)].astype(np.float32)
+    nobody = write_json(tmp_path / "nobody.json", [coco_entry(0, kp[0], few, 0.9)])
+    err = _exit_message(capfd, [nobody, f"--out={tmp_path / 'x'}", "--image_size=64,48",
+                                "--person=all", "--bvh", lift])  # fmt: skip
+    assert "no frame of 1 has a person" in err
+    assert not (tmp_path / "x").exists()
