@@ -48,7 +48,7 @@ import numpy as np
 
 from epoch_jax import imaging, keypoints
 from epoch_jax.camera import Camera
-from epoch_jax.data import cameras, mocap, render, synthetic
+from epoch_jax.data import augment, cameras, mocap, render, synthetic
 from epoch_jax.data.splits import dataset_split
 
 log = logging.getLogger(__name__)
@@ -98,6 +98,10 @@ def default_data_config() -> ml_collections.ConfigDict:
     # detector's output would be (`keypoints.coco_like_h36m_2d`: other hips, a head built
     # from the face). 0: the mocap joints themselves (the paper presets).
     cfg.coco_fraction = 0.0
+    # Of those COCO-route pairs, the probability that each COCO-17 keypoint is missing (a
+    # detector's low-confidence joint), filled in as `keypoints.fill_missing` fills a real
+    # detection's (`keypoints.coco_like_h36m_2d_missing`). 0: none.
+    cfg.coco_missing_prob = 0.0
     # Ranges of the random cameras (not `cameras`: the H36M / 3DHP loaders read that field
     # as the list of camera indices to load).
     cfg.random_cameras = cameras.default_random_camera_config()
@@ -112,6 +116,11 @@ def default_data_config() -> ml_collections.ConfigDict:
             "mode_weights": synthetic.DEFAULT_MODE_WEIGHTS,
         }
     )
+    # 3D augmentation of the training role's poses before they are rendered (synthetic and
+    # mocap; `data/augment.py`): postures, joint angles, mirror images, joint placement, mixed-in
+    # procedural poses, and new body proportions. All off by default (and in the paper presets).
+    cfg.augment = augment.default_augment_config()
+    cfg.proportions = augment.default_proportions_config()
     # The dataset readers' options (h36m, mpi_inf_3dhp, 3dpw; see their `load` docstrings).
     cfg.subsample = 1  # keep every k-th frame
     cfg.input_2d = "gt"  # Human3.6M 2D: "gt", "cpn" (detections), "projected" (h36m.py)
@@ -238,18 +247,59 @@ def _render_through(poses: np.ndarray, cfg: dict, rig: str, rng: np.random.Gener
     return out
 
 
-def _coco_route(data: dict, fraction: float, rng: np.random.Generator) -> np.ndarray:
-    """`data["x2d"]` with a random `fraction` of the pairs replaced by their COCO-route 2D."""
-    if not 0.0 <= fraction <= 1.0:
-        raise ValueError(
-            f"config.data.coco_fraction: expected a fraction in [0, 1], got {fraction}"
+def _augmented(
+    poses: np.ndarray, seq_index: np.ndarray, cfg: dict, split: str, synthetic_seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The training role's 3D poses and their sequence ids after `cfg["augment"]` and
+    `cfg["proportions"]` (`data.augment`); other roles, and configs with both off, unchanged.
+    Procedural poses (`augment.synthetic_fraction`, mocap only) get sequence ids of their own."""
+    a, b = cfg["augment"], cfg["proportions"]
+    augment.check_configs(a, b)
+    if split != "train":
+        return poses, seq_index
+    fraction = float(a["synthetic_fraction"])
+    if fraction > 0.0 and cfg["name"] == "mocap":
+        syn = cfg["synthetic"]
+        extra = synthetic.sample_poses(
+            synthetic_seed,
+            max(1, round(fraction * poses.shape[0])),
+            height_mean_mm=float(syn["height_mean_mm"]),
+            height_std_mm=float(syn["height_std_mm"]),
+            proportion_jitter=float(syn["proportion_jitter"]),
+            mode_weights=tuple(syn["mode_weights"]),
         )
+        first = int(seq_index.max()) + 1 if seq_index.size else 0
+        poses = np.concatenate([poses, extra.astype(poses.dtype)])
+        seq_index = np.concatenate([seq_index, first + np.arange(extra.shape[0])])
+    if not augment.is_active(a, b):
+        return poses, seq_index
+    rng = np.random.default_rng([int(cfg["seed"]), _split_id(split), 4])
+    out, source = augment.augment(rng, poses, a, b)
+    log.info("%s/%s: %d 3D poses augmented to %d", cfg["name"], split, len(poses), len(out))
+    return out, np.asarray(seq_index)[source]
+
+
+def _coco_route(
+    data: dict, fraction: float, rng: np.random.Generator, missing_prob: float = 0.0
+) -> np.ndarray:
+    """`data["x2d"]` with a random `fraction` of the pairs replaced by their COCO-route 2D,
+    each COCO keypoint of those missing (and filled) with probability `missing_prob`."""
+    for name, value in (("coco_fraction", fraction), ("coco_missing_prob", missing_prob)):
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"config.data.{name}: expected a fraction in [0, 1], got {value}")
     x2d = np.array(data["x2d"], np.float32)
     pick = np.flatnonzero(rng.random(len(x2d)) < fraction)
     if pick.size:
         cam = data["cam"][pick]
-        route = jax.jit(keypoints.coco_like_h36m_2d)(data["y3d"][pick], cam)
-        x2d[pick] = np.asarray(route, np.float32)
+        if missing_prob > 0.0:
+            missing = rng.random((pick.size, keypoints.NUM_COCO17)) < missing_prob
+            route = keypoints.coco_like_h36m_2d_missing(data["y3d"][pick], cam, missing)
+        else:
+            route = jax.jit(keypoints.coco_like_h36m_2d)(data["y3d"][pick], cam)
+        route = np.asarray(route, np.float32)
+        # A pose with too few keypoints left cannot be placed (NaN): it keeps its clean 2D.
+        placed = np.isfinite(route).all(axis=(1, 2))
+        x2d[pick[placed]] = route[placed]
     return x2d
 
 
@@ -319,8 +369,9 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             proportion_jitter=float(syn["proportion_jitter"]),
             mode_weights=tuple(syn["mode_weights"]),
         )
+        poses, seq = _augmented(poses, np.arange(poses.shape[0]), cfg, split, 0)
         data = _render_through(poses, cfg, rig_of(cfg), np.random.default_rng([seed, sid, 1]))
-        data["seq_index"] = data["frame"].copy()
+        data["seq_index"] = seq[data["frame"]]
         drops = data.pop("drops")
         num_poses = poses.shape[0]
     else:  # mocap; the split name "all" keeps every sequence of the file
@@ -334,13 +385,17 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             centre_xy=tuple(cfg["placement_centre_xy"]),
             mode=cfg["placement"],
         )
+        poses, seq = _augmented(poses, mo.seq_index, cfg, split, seed * 1000 + 500 + sid)
         data = _render_through(poses, cfg, rig_of(cfg), np.random.default_rng([seed, sid, 1]))
-        data["seq_index"] = mo.seq_index[data["frame"]]
+        data["seq_index"] = seq[data["frame"]]
         drops = {**data.pop("drops"), "nan_frames_at_load": int(mo.dropped.get("nan", 0))}
         num_poses = mo.num_frames
     if name not in _LOADER_MODULES and float(cfg["coco_fraction"]) > 0.0:
         data["x2d"] = _coco_route(
-            data, float(cfg["coco_fraction"]), np.random.default_rng([seed, sid, 3])
+            data,
+            float(cfg["coco_fraction"]),
+            np.random.default_rng([seed, sid, 3]),
+            float(cfg["coco_missing_prob"]),
         )
     noise = cfg["camera_noise"]
     if any(float(noise.get(k) or 0.0) for k in cameras.default_camera_noise_config().keys()):

@@ -1,0 +1,719 @@
+"""3D training-pose augmentation: more motion and every body (`config.data.augment`,
+`config.data.proportions`).
+
+The lifting data are 3D poses rendered to 2D (`data.pipeline`); everything here changes the 3D
+poses *before* they are rendered, so the 2D, the COCO-detector route, the stand-in flow prior's
+views and the bone-ratio prior all see the augmented people. Pure numpy on host arrays,
+(N, 17, 3) world mm, z up (the Human3.6M-17 skeleton of `skeleton.py`).
+
+- `retarget(poses, lengths)`: keep every bone's direction, set its length (forward kinematics
+  down `skeleton.PARENTS`). `sample_lengths` draws the lengths of a documented adult population
+  (`PROPORTION_SPREAD`, `STATURE_MM`): stature, a shared limb-length factor, per-segment
+  factors, hip and shoulder width, torso, neck and head; left and right equal.
+- `perturb_angles(rng, poses, ...)`: rotate limb segments about their parent joint within
+  anatomical limits (`JOINT_LIMITS_DEG`, measured by `joint_angles`), as PoseAug's bone-angle
+  augmentation does; bone lengths are kept, and a perturbation that would take any angle out
+  of its limits is not applied.
+- `set_postures(rng, poses, prob)`: sitting, squatting, bending over, reaching, the arms in
+  front, a hand at the head (`LEG_POSTURES`, `ARM_POSTURES`): postures the mocap rarely shows.
+- `mirror(poses)`: the left-right mirror image (a reflection, left and right joints swapped).
+- `perturb_placement(rng, poses, scale)`: move the pelvis, hips, thorax, neck and head joints
+  by small offsets (`PLACEMENT_RANGES`): detectors and mocap conversions place them
+  differently (`keypoints.py`'s COCO route widens and raises the hips, builds the head from
+  the face).
+- `augment(rng, poses, cfg)`: the pipeline's entry point (`default_augment_config`).
+"""
+
+from __future__ import annotations
+
+import ml_collections
+import numpy as np
+
+from epoch_jax import skeleton
+
+_PARENTS = np.asarray(skeleton.PARENTS)
+_CHILDREN = skeleton.BONE_CHILDREN
+_BONE_PARENTS = skeleton.BONE_PARENTS
+(_PELVIS, _RHIP, _RKNEE, _RFOOT, _LHIP, _LKNEE, _LFOOT, _SPINE, _THORAX, _NECK, _HEAD,
+ _LSHO, _LELB, _LWRI, _RSHO, _RELB, _RWRI) = range(17)  # fmt: skip
+
+# Anatomical joint limits in degrees, in the angles of `joint_angles`. Source: the normal
+# adult ranges of motion of the American Academy of Orthopaedic Surgeons ("Joint Motion: Method
+# of Measuring and Recording", AAOS 1965; reproduced in Greene & Heckman, "The Clinical
+# Measurement of Joint Motion", AAOS 1994): hip flexion 120, extension 30, abduction 45,
+# adduction 30; knee flexion 135; shoulder flexion 180, extension 60 (abduction beyond the
+# horizontal is reached here through flexion: `joint_angles`); elbow flexion 150;
+# thoracolumbar flexion 80, extension 25, lateral bending 35, rotation 45; cervical flexion
+# and extension 45 each, lateral bending 45.
+JOINT_LIMITS_DEG: dict[str, tuple[float, float]] = {
+    "hip_flexion": (-30.0, 120.0),
+    "hip_abduction": (-30.0, 45.0),
+    "knee": (0.0, 135.0),
+    "shoulder_flexion": (-60.0, 180.0),
+    "shoulder_abduction": (-30.0, 90.0),
+    "elbow": (0.0, 150.0),
+    "trunk_flexion": (-25.0, 80.0),
+    "trunk_lateral": (-35.0, 35.0),
+    "trunk_twist": (-45.0, 45.0),
+    "head_flexion": (-45.0, 45.0),
+    "head_lateral": (-45.0, 45.0),
+}
+
+# The adult population of `sample_lengths`. Stature: adults of 20+ years in NHANES 2015-2018
+# (Fryar et al., "Anthropometric reference data for children and adults: United States,
+# 2015-2018", Vital Health Stat 3(46), 2021): men mean 1,753 mm, women 1,613 mm; standard
+# deviations ~75 and ~70 mm; an equal mixture, truncated to [STATURE_MIN_MM, STATURE_MAX_MM]
+# so that it includes people shorter and taller than the CMU character (~1.70 m).
+STATURE_MM = ((1753.0, 75.0), (1613.0, 70.0))
+STATURE_MIN_MM, STATURE_MAX_MM = 1450.0, 2000.0
+# Standard deviations of the log length factor of each segment group relative to stature.
+# Breadths and segment lengths vary between adults of one stature by a few percent: the
+# coefficients of variation of ANSUR II (Gordon et al., "2012 Anthropometric Survey of U.S.
+# Army Personnel", NATICK/TR-15/007, 2014) are ~4% for stature, ~5% for biacromial (shoulder)
+# breadth and ~6-7% for hip breadth; the values below round those up, split limb length into
+# a shared factor (long- vs short-limbed people) and a per-segment one, and give the neck and
+# head more, since where a conversion puts the neck/nose and the head top varies more than
+# the people (see PLACEMENT_RANGES). `config.data.proportions.spread` multiplies them all.
+PROPORTION_SPREAD: dict[str, float] = {
+    "limbs": 0.04,
+    "thigh": 0.03,
+    "shin": 0.03,
+    "upper_arm": 0.03,
+    "forearm": 0.03,
+    "hip_width": 0.07,
+    "shoulder_width": 0.06,
+    "torso": 0.05,
+    "neck": 0.10,
+    "head": 0.08,
+}
+_TRUNCATE_SD = 2.5  # every normal draw is clipped to +-2.5 sd (no impossible bodies)
+# Bones (`skeleton.BONES` order: bone b is child b + 1) of each group; left and right share.
+BONE_GROUPS: dict[str, tuple[int, ...]] = {
+    "hip_width": (0, 3),  # RHip, LHip (pelvis -> hip)
+    "thigh": (1, 4),
+    "shin": (2, 5),
+    "torso": (6, 7),  # pelvis -> spine -> thorax
+    "neck": (8,),  # thorax -> neck/nose
+    "head": (9,),  # neck/nose -> head top
+    "shoulder_width": (10, 13),  # thorax -> shoulders
+    "upper_arm": (11, 14),
+    "forearm": (12, 15),
+}
+_LIMB_GROUPS = ("thigh", "shin", "upper_arm", "forearm")
+_PAIRED_GROUPS = ("hip_width", "shoulder_width", *_LIMB_GROUPS)  # a left and a right bone
+
+# Joint-placement offsets (`perturb_placement`), uniform in [lo, hi], each in units of a bone
+# of the pose. They span the conventions this project meets: the COCO route widens the hips
+# by 10% and raises them by 6% of the pelvis-thorax distance (`keypoints.HIP_WIDEN`,
+# `HIP_RAISE`), and places the neck/nose and head top from the face, tens of mm from the
+# mocap joints.
+PLACEMENT_RANGES: dict[str, tuple[float, float]] = {
+    "hip_width": (-0.15, 0.15),  # both hips along the hip line, x the hip bone
+    "hip_height": (-0.05, 0.10),  # both hips up the trunk, x the thigh
+    "pelvis_height": (-0.15, 0.15),  # the pelvis up the trunk, x pelvis -> spine
+    "thorax_height": (-0.10, 0.10),  # the thorax along the spine, x spine -> thorax
+    "neck_forward": (-0.25, 0.25),  # neck/nose forward, x thorax -> neck
+    "neck_height": (-0.20, 0.20),  # neck/nose up, x thorax -> neck
+    "head_height": (-0.15, 0.15),  # head top along neck -> head, x neck -> head
+    "head_forward": (-0.15, 0.15),  # head top forward, x neck -> head
+}
+
+# `perturb_angles`: the subtree each joint's rotation moves (the pivot's descendants).
+_SUBTREES = {
+    "trunk": (_SPINE, (_THORAX, _NECK, _HEAD, _LSHO, _LELB, _LWRI, _RSHO, _RELB, _RWRI)),
+    "head": (_THORAX, (_NECK, _HEAD)),
+    "hip_l": (_LHIP, (_LKNEE, _LFOOT)),
+    "hip_r": (_RHIP, (_RKNEE, _RFOOT)),
+    "shoulder_l": (_LSHO, (_LELB, _LWRI)),
+    "shoulder_r": (_RSHO, (_RELB, _RWRI)),
+}
+# Share of `max_deg` each joint may move by: the trunk and the head move less than limbs.
+_ANGLE_SHARE = {"trunk": 0.5, "head": 0.5, "hip": 1.0, "shoulder": 1.0, "knee": 1.0, "elbow": 1.0}
+
+
+def default_augment_config() -> ml_collections.ConfigDict:
+    """`config.data.augment`: 3D augmentation of the training role's poses (all off)."""
+    cfg = ml_collections.ConfigDict()
+    # Augmented copies of each training pose (each copy draws its own augmentation, then its
+    # own camera); 1 with everything below off is the data as it is.
+    cfg.copies = 1
+    cfg.angle_prob = 0.0  # probability that a joint's angles are perturbed (`perturb_angles`)
+    cfg.angle_max_deg = 60.0  # the largest change of a limb angle (trunk and head: half)
+    cfg.symmetric_prob = 0.3  # a pose's left and right limbs get the same change
+    cfg.posture_prob = 0.0  # probability of a leg posture, and of an arm posture (`set_postures`)
+    cfg.mirror_prob = 0.0  # probability of the left-right mirror image
+    cfg.placement = 0.0  # joint-placement offsets: 0 off, 1 the PLACEMENT_RANGES
+    # Procedural poses (`synthetic.sample_poses`) added to a mocap training set, as a fraction
+    # of its poses (before the copies).
+    cfg.synthetic_fraction = 0.0
+    return cfg
+
+
+def default_proportions_config() -> ml_collections.ConfigDict:
+    """`config.data.proportions`: body-proportion re-targeting of the training role's poses."""
+    cfg = ml_collections.ConfigDict()
+    cfg.spread = 0.0  # 0: off; else the multiplier of PROPORTION_SPREAD
+    # Probability that a pose's proportions are drawn around Human3.6M's mean ratios
+    # (`skeleton.BONE_RATIO_PRIOR` at the pose's own mean bone length) instead of its own.
+    cfg.reference_prob = 0.5
+    cfg.stature = True  # also draw the stature (STATURE_MM); False keeps each pose's size
+    return cfg
+
+
+# ----------------------------------------------------------------------------- geometry
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.sum(a * b, axis=-1)
+
+
+def _orthogonal_to(v: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    return _unit(v - _dot(v, axis)[..., None] * axis)
+
+
+def _frames(p: np.ndarray) -> dict[str, np.ndarray]:
+    """Pelvis and thorax frames of (N, 17, 3) poses: (x forward, y left, z up) each (N, 3).
+
+    Pelvis: y = right hip -> left hip, z = pelvis -> spine made orthogonal to y, x = y cross
+    z. Thorax: y = right -> left shoulder, z = spine -> thorax made orthogonal, x = y cross z.
+    """
+    y = _unit(p[:, _LHIP] - p[:, _RHIP])
+    z = _orthogonal_to(p[:, _SPINE] - p[:, _PELVIS], y)
+    ys = _unit(p[:, _LSHO] - p[:, _RSHO])
+    zs = _orthogonal_to(p[:, _THORAX] - p[:, _SPINE], ys)
+    return {"x": np.cross(y, z), "y": y, "z": z, "xs": np.cross(ys, zs), "ys": ys, "zs": zs}
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(_dot(_unit(a), _unit(b)), -1.0, 1.0)))
+
+
+def _hanging(d: np.ndarray, x, y_out, z) -> tuple[np.ndarray, np.ndarray]:
+    """(flexion, abduction) degrees of a limb direction that hangs down at (0, 0)."""
+    d = _unit(d)
+    flexion = np.degrees(np.arctan2(_dot(d, x), -_dot(d, z)))
+    return flexion, np.degrees(np.arcsin(np.clip(_dot(d, y_out), -1.0, 1.0)))
+
+
+def _upright(d: np.ndarray, x, y, z) -> tuple[np.ndarray, np.ndarray]:
+    """(flexion, lateral) degrees of a direction that points up at (0, 0)."""
+    d = _unit(d)
+    flexion = np.degrees(np.arctan2(_dot(d, x), _dot(d, z)))
+    return flexion, np.degrees(np.arcsin(np.clip(_dot(d, y), -1.0, 1.0)))
+
+
+def joint_angles(poses: np.ndarray) -> dict[str, np.ndarray]:
+    """The angles of `JOINT_LIMITS_DEG`, each (N,) degrees, of (N, 17, 3) poses.
+
+    - Hips (the thigh in the pelvis frame of `_frames`): `hip_flexion_{l,r}` forwards from
+      hanging straight down, `hip_abduction_{l,r}` outwards. Shoulders the same for the upper
+      arm in the thorax frame (`shoulder_flexion` reaches 180 with the arm straight up).
+    - `knee_{l,r}`, `elbow_{l,r}`: the bend, 0 = straight.
+    - Trunk (spine -> thorax in the pelvis frame): `trunk_flexion` forwards, `trunk_lateral`
+      towards the left; `trunk_twist`: the shoulder line against the hip line about the trunk.
+    - Head (thorax -> head top in the thorax frame): `head_flexion` forwards, `head_lateral`.
+    """
+    p = np.asarray(poses, np.float64)
+    if p.ndim != 3 or p.shape[1:] != (skeleton.NUM_JOINTS, 3):
+        raise ValueError(f"poses: expected shape (N, 17, 3), got {p.shape}")
+    f = _frames(p)
+    out = {}
+    for tag, side, (hip, knee, foot), (sho, elb, wri) in (
+        ("l", 1.0, (_LHIP, _LKNEE, _LFOOT), (_LSHO, _LELB, _LWRI)),
+        ("r", -1.0, (_RHIP, _RKNEE, _RFOOT), (_RSHO, _RELB, _RWRI)),
+    ):
+        thigh, shin = p[:, knee] - p[:, hip], p[:, foot] - p[:, knee]
+        arm, forearm = p[:, elb] - p[:, sho], p[:, wri] - p[:, elb]
+        out[f"hip_flexion_{tag}"], out[f"hip_abduction_{tag}"] = _hanging(
+            thigh, f["x"], side * f["y"], f["z"]
+        )
+        out[f"shoulder_flexion_{tag}"], out[f"shoulder_abduction_{tag}"] = _hanging(
+            arm, f["xs"], side * f["ys"], f["zs"]
+        )
+        out[f"knee_{tag}"] = _angle_between(thigh, shin)
+        out[f"elbow_{tag}"] = _angle_between(arm, forearm)
+    trunk = p[:, _THORAX] - p[:, _SPINE]
+    out["trunk_flexion"], out["trunk_lateral"] = _upright(trunk, f["x"], f["y"], f["z"])
+    axis = _unit(trunk)
+    hips = _orthogonal_to(f["y"], axis)
+    shoulders = _orthogonal_to(f["ys"], axis)
+    out["trunk_twist"] = np.degrees(
+        np.arctan2(_dot(np.cross(hips, shoulders), axis), _dot(hips, shoulders))
+    )
+    out["head_flexion"], out["head_lateral"] = _upright(
+        p[:, _HEAD] - p[:, _THORAX], f["xs"], f["ys"], f["zs"]
+    )
+    return out
+
+
+def within_limits(angles: dict[str, np.ndarray], tol_deg: float = 0.0) -> np.ndarray:
+    """(N,) bool: every angle of `joint_angles` inside its `JOINT_LIMITS_DEG` (+- tol)."""
+    return np.logical_and.reduce(list(_inside(angles, tol_deg).values()))
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) the smallest rotations taking unit vectors a to b (N, 3) (Rodrigues)."""
+    v = np.cross(a, b)
+    c = _dot(a, b)
+    vx = np.zeros((*a.shape[:-1], 3, 3))
+    vx[..., 0, 1], vx[..., 0, 2], vx[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    vx = vx - np.swapaxes(vx, -1, -2)
+    # 1 / (1 + c) blows up for opposite vectors; those are never asked for here (angle changes
+    # are bounded by `angle_max_deg` < 180), the guard only keeps it finite.
+    k = 1.0 / np.maximum(1.0 + c, 1e-9)
+    return np.eye(3) + vx + (vx @ vx) * k[..., None, None]
+
+
+def _axis_rotation(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by `angle_rad` (N,) about unit `axis` (N, 3)."""
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    C = 1.0 - c
+    return np.stack(
+        [
+            np.stack([c + x * x * C, x * y * C - z * s, x * z * C + y * s], -1),
+            np.stack([y * x * C + z * s, c + y * y * C, y * z * C - x * s], -1),
+            np.stack([z * x * C - y * s, z * y * C + x * s, c + z * z * C], -1),
+        ],
+        -2,
+    )
+
+
+def _rotate_subtree(p: np.ndarray, pivot: int, joints, R: np.ndarray) -> np.ndarray:
+    out = p.copy()
+    idx = list(joints)
+    rel = p[:, idx] - p[:, pivot : pivot + 1]
+    out[:, idx] = p[:, pivot : pivot + 1] + np.einsum("nij,nkj->nki", R, rel)
+    return out
+
+
+def _reflect(value: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """`value` folded back into [lo, hi] at its ends (a change past a limit bounces off it)."""
+    span = hi - lo
+    t = np.mod(value - lo, 2.0 * span)
+    return lo + np.where(t > span, 2.0 * span - t, t)
+
+
+# ----------------------------------------------------------------------------- proportions
+def bone_lengths(poses: np.ndarray) -> np.ndarray:
+    """(N, 17, 3) -> (N, 16) lengths of `skeleton.BONES`."""
+    p = np.asarray(poses, np.float64)
+    return np.linalg.norm(p[:, _CHILDREN] - p[:, _BONE_PARENTS], axis=-1)
+
+
+def retarget(poses: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Poses with every bone's direction kept and its length set: (N, 17, 3), (N, 16) mm ->
+    (N, 17, 3) float32. The pelvis stays where it is; a zero-length bone keeps its child on
+    its parent."""
+    p = np.asarray(poses, np.float64)
+    lengths = np.asarray(lengths, np.float64)
+    if p.ndim != 3 or p.shape[1:] != (skeleton.NUM_JOINTS, 3):
+        raise ValueError(f"poses: expected shape (N, 17, 3), got {p.shape}")
+    if lengths.shape != (p.shape[0], len(skeleton.BONES)):
+        raise ValueError(f"lengths: expected shape ({p.shape[0]}, 16), got {lengths.shape}")
+    out = p.copy()
+    for b, (child, parent) in enumerate(skeleton.BONES):  # parents come before children
+        d = _unit(p[:, child] - p[:, parent])
+        out[:, child] = out[:, parent] + lengths[:, b : b + 1] * d
+    return out.astype(np.float32)
+
+
+def _truncated_normal(rng: np.random.Generator, size) -> np.ndarray:
+    return np.clip(rng.standard_normal(size), -_TRUNCATE_SD, _TRUNCATE_SD)
+
+
+def sample_statures(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n,) statures in mm from the adult mixture of `STATURE_MM` (truncated)."""
+    which = rng.integers(0, len(STATURE_MM), n)
+    mean = np.asarray([m for m, _ in STATURE_MM])[which]
+    sd = np.asarray([s for _, s in STATURE_MM])[which]
+    return np.clip(mean + sd * rng.standard_normal(n), STATURE_MIN_MM, STATURE_MAX_MM)
+
+
+def mean_stature_mm() -> float:
+    """The mixture's mean stature (the size `sample_lengths` scales around)."""
+    return float(np.mean([m for m, _ in STATURE_MM]))
+
+
+def symmetric_lengths(lengths: np.ndarray) -> np.ndarray:
+    """(N, 16) bone lengths with each left/right pair replaced by its mean."""
+    out = np.array(lengths, np.float64)
+    for group in _PAIRED_GROUPS:
+        bones = list(BONE_GROUPS[group])
+        out[:, bones] = out[:, bones].mean(axis=1, keepdims=True)
+    return out
+
+
+def sample_lengths(rng: np.random.Generator, poses: np.ndarray, cfg) -> np.ndarray:
+    """(N, 16) bone lengths of new bodies for (N, 17, 3) poses (`default_proportions_config`).
+
+    Each pose's proportions start from its own bones (left and right averaged) or, with
+    probability `reference_prob`, from Human3.6M's mean ratios at the pose's mean bone
+    length; then every segment group of `BONE_GROUPS` is scaled by exp(spread x sd x z)
+    (`PROPORTION_SPREAD`, z a truncated standard normal, one draw per group and pose, the
+    limbs also by a shared factor), and with `stature` the whole body by a stature of the
+    adult mixture over its mean (`sample_statures`).
+    """
+    spread = float(cfg["spread"])
+    own = symmetric_lengths(bone_lengths(poses))
+    n = own.shape[0]
+    # Human3.6M's ratios differ left to right in their 6th digit: averaged as well.
+    ref = symmetric_lengths(
+        skeleton.BONE_RATIO_PRIOR[None].astype(np.float64) * own.mean(axis=1, keepdims=True)
+    )
+    use_ref = rng.random(n) < float(cfg["reference_prob"])
+    base = np.where(use_ref[:, None], ref, own)
+    log_scale = np.zeros_like(base)
+    shared = spread * PROPORTION_SPREAD["limbs"] * _truncated_normal(rng, n)
+    for group, bones in BONE_GROUPS.items():
+        z = spread * PROPORTION_SPREAD[group] * _truncated_normal(rng, n)
+        if group in _LIMB_GROUPS:
+            z = z + shared
+        log_scale[:, list(bones)] += z[:, None]
+    lengths = base * np.exp(log_scale)
+    if cfg["stature"]:
+        lengths = lengths * (sample_statures(rng, n) / mean_stature_mm())[:, None]
+    return lengths
+
+
+def _ground_like(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """`new` moved vertically so that its lowest joint is as high as `old`'s (a re-shaped or
+    re-posed body keeps standing on the floor it stood on)."""
+    shift = old[:, :, 2].min(axis=1) - new[:, :, 2].min(axis=1)
+    out = new.copy()
+    out[:, :, 2] += shift[:, None]
+    return out
+
+
+# ----------------------------------------------------------------------------- angles
+def _trunk_twist(p: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """(N,) degrees: the shoulder line against the hip line about the unit trunk `axis`."""
+    hips = _orthogonal_to(_unit(p[:, _LHIP] - p[:, _RHIP]), axis)
+    shoulders = _orthogonal_to(_unit(p[:, _LSHO] - p[:, _RSHO]), axis)
+    return np.degrees(np.arctan2(_dot(np.cross(hips, shoulders), axis), _dot(hips, shoulders)))
+
+
+def _swing(d, x, y, z, delta, names, hanging: bool) -> np.ndarray:
+    """The direction `d` (N, 3) moved by `delta` (N, >=2) degrees in its two angles (`_hanging`
+    or `_upright` in the frame x, y, z), each folded back into its limits."""
+    a, b = (_hanging if hanging else _upright)(d, x, y, z)
+    a = np.radians(_reflect(a + delta[:, 0], *JOINT_LIMITS_DEG[names[0]]))
+    b = np.radians(_reflect(b + delta[:, 1], *JOINT_LIMITS_DEG[names[1]]))
+    vertical = -z if hanging else z
+    along = np.sin(a)[:, None] * x + np.cos(a)[:, None] * vertical
+    return np.cos(b)[:, None] * along + np.sin(b)[:, None] * y
+
+
+def _propose(p: np.ndarray, joint: str, tag: str, delta: np.ndarray) -> np.ndarray:
+    """(N, 17, 3) poses with one joint's angles changed by `delta` (N, 3) degrees, each folded
+    back into its `JOINT_LIMITS_DEG` at the ends; the joint's subtree turns with it."""
+    f = _frames(p)
+    if joint in ("hip", "shoulder"):
+        side = 1.0 if tag == "l" else -1.0
+        pivot, subtree = _SUBTREES[f"{joint}_{tag}"]
+        x, y, z = (f["x"], f["y"], f["z"]) if joint == "hip" else (f["xs"], f["ys"], f["zs"])
+        d = _unit(p[:, subtree[0]] - p[:, pivot])
+        names = (f"{joint}_flexion", f"{joint}_abduction")
+        new = _swing(d, x, side * y, z, delta, names, hanging=True)
+        return _rotate_subtree(p, pivot, subtree, _rotation_between(d, new))
+    if joint in ("knee", "elbow"):
+        left = tag == "l"
+        if joint == "knee":
+            top, mid, end = (_LHIP, _LKNEE, _LFOOT) if left else (_RHIP, _RKNEE, _RFOOT)
+        else:
+            top, mid, end = (_LSHO, _LELB, _LWRI) if left else (_RSHO, _RELB, _RWRI)
+        u = _unit(p[:, mid] - p[:, top])
+        distal = p[:, end] - p[:, mid]
+        length = np.linalg.norm(distal, axis=-1, keepdims=True)
+        w = distal - _dot(distal, u)[:, None] * u
+        # A straight limb bends the way it folds: a knee backwards, an elbow forwards.
+        default = _orthogonal_to(-f["x"] if joint == "knee" else f["xs"], u)
+        straight = np.linalg.norm(w, axis=-1) < 1e-6 * np.maximum(length[:, 0], 1e-9)
+        w = np.where(straight[:, None], default, _unit(w))
+        bend = np.radians(
+            _reflect(_angle_between(u, distal) + delta[:, 0], *JOINT_LIMITS_DEG[joint])
+        )
+        out = p.copy()
+        out[:, end] = p[:, mid] + length * (np.cos(bend)[:, None] * u + np.sin(bend)[:, None] * w)
+        return out
+    if joint == "trunk":
+        pivot, subtree = _SUBTREES["trunk"]
+        d = _unit(p[:, _THORAX] - p[:, _SPINE])
+        names = ("trunk_flexion", "trunk_lateral")
+        new = _swing(d, f["x"], f["y"], f["z"], delta, names, hanging=False)
+        out = _rotate_subtree(p, pivot, subtree, _rotation_between(d, new))
+        # The twist: the upper body about the trunk axis, through the thorax.
+        axis = _unit(out[:, _THORAX] - out[:, _SPINE])
+        twist = _trunk_twist(out, axis)
+        target = _reflect(twist + delta[:, 2], *JOINT_LIMITS_DEG["trunk_twist"])
+        R = _axis_rotation(axis, np.radians(target - twist))
+        return _rotate_subtree(out, _THORAX, subtree[1:], R)
+    if joint == "head":
+        pivot, subtree = _SUBTREES["head"]
+        d = _unit(p[:, _HEAD] - p[:, _THORAX])
+        names = ("head_flexion", "head_lateral")
+        new = _swing(d, f["xs"], f["ys"], f["zs"], delta, names, hanging=False)
+        return _rotate_subtree(p, pivot, subtree, _rotation_between(d, new))
+    raise ValueError(f"unknown joint {joint!r}")
+
+
+def _inside(angles: dict[str, np.ndarray], tol_deg: float) -> dict[str, np.ndarray]:
+    out = {}
+    for name, value in angles.items():
+        lo, hi = JOINT_LIMITS_DEG[name.removesuffix("_l").removesuffix("_r")]
+        out[name] = (value >= lo - tol_deg) & (value <= hi + tol_deg)
+    return out
+
+
+# Numerical slack of the limit checks (degrees): a change folded onto a limit is recomputed
+# from the joints to within float error of it.
+LIMIT_TOL_DEG = 1e-3
+
+
+def perturb_angles(
+    rng: np.random.Generator,
+    poses: np.ndarray,
+    prob: float,
+    max_deg: float,
+    symmetric_prob: float = 0.0,
+) -> np.ndarray:
+    """Rotate limb segments about their parent joints within `JOINT_LIMITS_DEG`.
+
+    For each pose, joint by joint from the trunk outwards (trunk, head, hips, knees,
+    shoulders, elbows), with probability `prob` the joint's angles (`joint_angles`) change by
+    uniform amounts in +-max_deg (the trunk and the head +-max_deg / 2), folded back into the
+    limits at their ends; the joint's subtree turns rigidly with it, so every bone keeps its
+    length and every other joint its angle. With probability `symmetric_prob` a pose's left
+    and right joints change by the same amounts (sitting, crouching, both arms forward). A
+    change that would take any angle that was inside its limits outside them (the angles
+    interact through the frames they are measured in) is not applied.
+
+    Args:
+      poses: (N, 17, 3) mm. Returns: (N, 17, 3) float32, the pelvis, hips and spine in place.
+    """
+    p = np.array(poses, np.float64)
+    n = p.shape[0]
+    if n == 0 or prob <= 0.0:
+        return p.astype(np.float32)
+    inside_before = _inside(joint_angles(p), LIMIT_TOL_DEG)
+    symmetric = rng.random(n) < symmetric_prob
+    for joint in ("trunk", "head", "hip", "knee", "shoulder", "elbow"):
+        m = float(max_deg) * _ANGLE_SHARE[joint]
+        shared = rng.uniform(-m, m, (n, 3))
+        for tag in ("",) if joint in ("trunk", "head") else ("l", "r"):
+            delta = np.where(symmetric[:, None], shared, rng.uniform(-m, m, (n, 3)))
+            pick = np.flatnonzero(rng.random(n) < prob)
+            if not pick.size:
+                continue
+            proposal = _propose(p[pick], joint, tag, delta[pick])
+            inside = _inside(joint_angles(proposal), LIMIT_TOL_DEG)
+            ok = np.ones(pick.size, bool)
+            for name, now in inside.items():
+                ok &= now | ~inside_before[name][pick]
+            p[pick[ok]] = proposal[ok]
+    return p.astype(np.float32)
+
+
+# Everyday postures the mocap rarely shows (`set_postures`): target angles in degrees,
+# uniform in each range, for both sides (each side then jittered by +-POSTURE_JITTER_DEG).
+# Chosen by this project inside `JOINT_LIMITS_DEG`: sitting on a chair (thighs about level,
+# shins about vertical), squatting, bending over with straight legs (the legs then turned back
+# upright about the pelvis), reaching forward or up, the arms in front (holding, eating,
+# typing) and a hand at the head (phoning).
+LEG_POSTURES: dict[str, dict[str, tuple[float, float]]] = {
+    "sit": {"hip_flexion": (75.0, 105.0), "hip_abduction": (-5.0, 20.0), "knee": (75.0, 110.0),
+            "trunk_flexion": (-10.0, 25.0)},
+    "squat": {"hip_flexion": (95.0, 120.0), "hip_abduction": (0.0, 30.0), "knee": (100.0, 135.0),
+              "trunk_flexion": (10.0, 45.0)},
+    "bend": {"hip_flexion": (50.0, 110.0), "hip_abduction": (-5.0, 10.0), "knee": (0.0, 30.0)},
+}  # fmt: skip
+ARM_POSTURES: dict[str, dict[str, tuple[float, float]]] = {
+    "reach": {"shoulder_flexion": (50.0, 160.0), "shoulder_abduction": (-20.0, 30.0),
+              "elbow": (0.0, 60.0)},
+    "arms_front": {"shoulder_flexion": (20.0, 90.0), "shoulder_abduction": (-20.0, 30.0),
+                   "elbow": (40.0, 120.0)},
+    "phone": {"shoulder_flexion": (10.0, 60.0), "shoulder_abduction": (0.0, 60.0),
+              "elbow": (120.0, 150.0)},
+}  # fmt: skip
+POSTURE_JITTER_DEG = 10.0
+_POSTURE_JOINTS = {"hip": ("hip_flexion", "hip_abduction"), "knee": ("knee",),
+                   "shoulder": ("shoulder_flexion", "shoulder_abduction"), "elbow": ("elbow",),
+                   "trunk": ("trunk_flexion",)}  # fmt: skip
+
+
+def _set_angles(p, joint, tag, targets: dict[str, np.ndarray]) -> np.ndarray:
+    """Poses with `joint`'s angles moved to `targets` (name -> (N,) degrees; missing names
+    keep their value)."""
+    now = joint_angles(p)
+    suffix = f"_{tag}" if tag else ""
+    delta = np.zeros((p.shape[0], 3))
+    for k, name in enumerate(_POSTURE_JOINTS[joint]):
+        if name in targets:
+            delta[:, k] = targets[name] - now[name + suffix]
+    return _propose(p, joint, tag, delta)
+
+
+def _upright_legs(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """`new` turned about its pelvis so that its mean hip -> foot direction is `old`'s."""
+    legs = lambda q: _unit(q[:, [_LFOOT, _RFOOT]].mean(1) - q[:, [_LHIP, _RHIP]].mean(1))
+    R = _rotation_between(legs(new), legs(old))
+    return _rotate_subtree(new, _PELVIS, range(1, skeleton.NUM_JOINTS), R)
+
+
+def set_postures(rng: np.random.Generator, poses: np.ndarray, prob: float) -> np.ndarray:
+    """With probability `prob` each, a pose takes a leg posture and an arm posture of
+    `LEG_POSTURES` / `ARM_POSTURES` (one of each, uniformly): its joints turn to the posture's
+    angles (`_propose`: subtrees rigid, bone lengths kept), then the arms or legs the posture
+    does not set keep their own angles. A change that leaves an angle outside its limits is
+    not applied (as `perturb_angles`). (N, 17, 3) -> (N, 17, 3) float32."""
+    p = np.array(poses, np.float64)
+    n = p.shape[0]
+    if n == 0 or prob <= 0.0:
+        return p.astype(np.float32)
+    inside_before = _inside(joint_angles(p), LIMIT_TOL_DEG)
+    for table in (LEG_POSTURES, ARM_POSTURES):
+        names = list(table)
+        which = rng.integers(0, len(names), n)
+        chosen = rng.random(n) < prob
+        for i, name in enumerate(names):
+            pick = np.flatnonzero(chosen & (which == i))
+            if not pick.size:
+                continue
+            q = p[pick]
+            start = q.copy()
+            ranges = table[name]
+            draws = {k: rng.uniform(lo, hi, pick.size) for k, (lo, hi) in ranges.items()}
+            for joint, angle_names in _POSTURE_JOINTS.items():
+                if not any(a in ranges for a in angle_names):
+                    continue
+                for tag in ("",) if joint == "trunk" else ("l", "r"):
+                    jitter = 0.0 if joint == "trunk" else POSTURE_JITTER_DEG
+                    targets = {
+                        a: draws[a] + rng.uniform(-jitter, jitter, pick.size)
+                        for a in angle_names
+                        if a in draws
+                    }
+                    q = _set_angles(q, joint, tag, targets)
+            if name == "bend":
+                q = _upright_legs(q, start)
+            inside = _inside(joint_angles(q), LIMIT_TOL_DEG)
+            ok = np.ones(pick.size, bool)
+            for angle, now in inside.items():
+                ok &= now | ~inside_before[angle][pick]
+            p[pick[ok]] = q[ok]
+    return p.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- mirror, placement
+def mirror(poses: np.ndarray) -> np.ndarray:
+    """The mirror image of (N, 17, 3) poses in the vertical plane x = pelvis x: x -> -x about
+    the pelvis, left and right joints swapped (`skeleton.FLIP_PERMUTATION`), so a right-handed
+    skeleton stays one and the pelvis stays where it is."""
+    p = np.array(poses, np.float32)
+    p[..., 0] = 2.0 * p[:, :1, 0] - p[..., 0]
+    return p[:, list(skeleton.FLIP_PERMUTATION)]
+
+
+def perturb_placement(rng: np.random.Generator, poses: np.ndarray, scale: float) -> np.ndarray:
+    """(N, 17, 3) poses with the pelvis, hips, thorax, neck/nose and head top moved by
+    uniform offsets of `PLACEMENT_RANGES` x `scale` (each in units of a bone of the pose, in
+    the pose's own pelvis and thorax frames); only those joints move."""
+    p = np.array(poses, np.float64)
+    n = p.shape[0]
+    f = _frames(p)
+    L = bone_lengths(p)
+
+    def draw(name: str, unit: np.ndarray) -> np.ndarray:
+        lo, hi = PLACEMENT_RANGES[name]
+        return (scale * rng.uniform(lo, hi, n) * unit)[:, None]
+
+    hip_bone, thigh = L[:, [0, 3]].mean(axis=1), L[:, [1, 4]].mean(axis=1)
+    width, height = draw("hip_width", hip_bone), draw("hip_height", thigh)
+    out = p.copy()
+    out[:, _LHIP] += width * f["y"] + height * f["z"]
+    out[:, _RHIP] += -width * f["y"] + height * f["z"]
+    out[:, _PELVIS] += draw("pelvis_height", L[:, 6]) * f["z"]
+    out[:, _THORAX] += draw("thorax_height", L[:, 7]) * f["zs"]
+    out[:, _NECK] += (
+        draw("neck_forward", L[:, 8]) * f["xs"] + draw("neck_height", L[:, 8]) * f["zs"]
+    )
+    head_axis = _unit(p[:, _HEAD] - p[:, _NECK])
+    out[:, _HEAD] += (
+        draw("head_height", L[:, 9]) * head_axis + draw("head_forward", L[:, 9]) * f["xs"]
+    )
+    return out.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- entry point
+def is_active(augment_cfg, proportions_cfg) -> bool:
+    """Whether `augment` changes anything for these configs."""
+    a = augment_cfg
+    return bool(
+        int(a["copies"]) != 1
+        or float(a["angle_prob"]) > 0
+        or float(a["posture_prob"]) > 0
+        or float(a["mirror_prob"]) > 0
+        or float(a["placement"]) > 0
+        or float(proportions_cfg["spread"]) > 0
+    )
+
+
+def check_configs(augment_cfg, proportions_cfg) -> None:
+    """ValueError naming the field for an out-of-range augmentation setting."""
+    a, b = augment_cfg, proportions_cfg
+    if int(a["copies"]) < 1:
+        raise ValueError(f"config.data.augment.copies: expected >= 1, got {a['copies']}")
+    for name in ("angle_prob", "symmetric_prob", "posture_prob", "mirror_prob"):
+        if not 0.0 <= float(a[name]) <= 1.0:
+            raise ValueError(f"config.data.augment.{name}: expected in [0, 1], got {a[name]}")
+    if not 0.0 <= float(a["angle_max_deg"]) < 180.0:
+        raise ValueError(
+            f"config.data.augment.angle_max_deg: expected in [0, 180), got {a['angle_max_deg']}"
+        )
+    for name, value in (("augment.placement", a["placement"]), ("proportions.spread", b["spread"])):
+        if float(value) < 0.0:
+            raise ValueError(f"config.data.{name}: expected >= 0, got {value}")
+    if float(a["synthetic_fraction"]) < 0.0:
+        raise ValueError(
+            f"config.data.augment.synthetic_fraction: expected >= 0, got {a['synthetic_fraction']}"
+        )
+    if not 0.0 <= float(b["reference_prob"]) <= 1.0:
+        raise ValueError(
+            f"config.data.proportions.reference_prob: expected in [0, 1], got {b['reference_prob']}"
+        )
+
+
+def augment(
+    rng: np.random.Generator, poses: np.ndarray, augment_cfg, proportions_cfg
+) -> tuple[np.ndarray, np.ndarray]:
+    """`augment_cfg.copies` augmented copies of each of (N, 17, 3) poses.
+
+    Each copy, independently: new proportions (`sample_lengths`, `retarget`), a posture
+    (`set_postures`), then joint angles (`perturb_angles`), each re-grounded on the floor
+    the pose stood on; the mirror image with probability `mirror_prob`; joint-placement
+    offsets (`perturb_placement`).
+    Returns (poses (N * copies, 17, 3) float32, source (N * copies,) the index of each
+    copy's pose).
+    """
+    check_configs(augment_cfg, proportions_cfg)
+    a, b = augment_cfg, proportions_cfg
+    copies = int(a["copies"])
+    source = np.repeat(np.arange(poses.shape[0]), copies)
+    out = np.asarray(poses, np.float32)[source]
+    if float(b["spread"]) > 0.0:
+        out = _ground_like(retarget(out, sample_lengths(rng, out, b)), out)
+    if float(a["posture_prob"]) > 0.0:
+        out = _ground_like(set_postures(rng, out, float(a["posture_prob"])), out)
+    if float(a["angle_prob"]) > 0.0:
+        moved = perturb_angles(
+            rng, out, float(a["angle_prob"]), float(a["angle_max_deg"]), float(a["symmetric_prob"])
+        )
+        out = _ground_like(moved, out)
+    if float(a["mirror_prob"]) > 0.0:
+        pick = rng.random(out.shape[0]) < float(a["mirror_prob"])
+        out[pick] = mirror(out[pick])
+    if float(a["placement"]) > 0.0:
+        out = perturb_placement(rng, out, float(a["placement"]))
+    return out.astype(np.float32), source

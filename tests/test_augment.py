@@ -1,0 +1,233 @@
+"""3D pose augmentation (data/augment.py), the band bone prior, detector-grade 2D noise."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import pytest
+
+from epoch_jax import keypoints, losses, skeleton
+from epoch_jax.data import augment, mocap, pipeline
+from epoch_jax.training import liftnet_task
+from tests.fixtures_keypoints import DEV_NPZ
+
+needs_dev = pytest.mark.skipif(not DEV_NPZ.exists(), reason="needs ../shared/data")
+
+
+@pytest.fixture(scope="module")
+def dev_poses() -> np.ndarray:
+    """Every 10th frame of the CMU dev mocap whose angles are inside the limits."""
+    if not DEV_NPZ.exists():
+        pytest.skip("needs ../shared/data/cmu_mocap17_dev.npz")
+    poses = mocap.load_npz(DEV_NPZ, None).poses[::10]
+    inside = augment.within_limits(augment.joint_angles(poses), augment.LIMIT_TOL_DEG)
+    return poses[inside]
+
+
+def _directions(p):
+    d = p[:, skeleton.BONE_CHILDREN] - p[:, skeleton.BONE_PARENTS]
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def test_retarget_keeps_every_direction_and_sets_the_lengths(dev_poses):
+    rng = np.random.default_rng(0)
+    lengths = rng.uniform(50.0, 500.0, (len(dev_poses), 16))
+    out = augment.retarget(dev_poses, lengths)
+    np.testing.assert_allclose(augment.bone_lengths(out), lengths, rtol=1e-5)
+    np.testing.assert_allclose(_directions(out), _directions(dev_poses), atol=1e-5)
+    np.testing.assert_array_equal(out[:, 0], dev_poses[:, 0])
+
+
+def test_sampled_bodies_are_symmetric_and_span_short_and_tall_adults(dev_poses):
+    cfg = augment.default_proportions_config()
+    cfg.spread = 1.5
+    lengths = augment.sample_lengths(np.random.default_rng(1), np.repeat(dev_poses, 5, 0), cfg)
+    for group in ("hip_width", "thigh", "shin", "shoulder_width", "upper_arm", "forearm"):
+        left_right = lengths[:, list(augment.BONE_GROUPS[group])]
+        np.testing.assert_allclose(left_right[:, 0], left_right[:, 1], rtol=1e-6)
+    stature = augment.sample_statures(np.random.default_rng(2), 20_000)
+    assert stature.min() >= augment.STATURE_MIN_MM and stature.max() <= augment.STATURE_MAX_MM
+    assert np.mean(stature < 1550.0) > 0.02 and np.mean(stature > 1850.0) > 0.02
+    # Off: each pose keeps its own (left-right averaged) lengths.
+    off = augment.default_proportions_config()
+    off.reference_prob, off.stature = 0.0, False
+    same = augment.sample_lengths(np.random.default_rng(3), dev_poses, off)
+    mean_lr = augment.symmetric_lengths(augment.bone_lengths(dev_poses))
+    np.testing.assert_allclose(same, mean_lr, rtol=1e-9)
+
+
+def test_angle_perturbation_keeps_bone_lengths_and_stays_inside_its_limits(dev_poses):
+    rng = np.random.default_rng(0)
+    out = augment.perturb_angles(rng, dev_poses, prob=0.8, max_deg=90.0, symmetric_prob=0.3)
+    np.testing.assert_allclose(
+        augment.bone_lengths(out), augment.bone_lengths(dev_poses), rtol=1e-5, atol=1e-3
+    )
+    angles = augment.joint_angles(out)
+    assert augment.within_limits(angles, augment.LIMIT_TOL_DEG).all()
+    # It moves poses, by large amounts: most poses change, and some knee by > 45 deg.
+    moved = np.abs(out - dev_poses).max(axis=(1, 2)) > 10.0
+    assert moved.mean() > 0.8
+    before = augment.joint_angles(dev_poses)
+    assert np.abs(angles["knee_l"] - before["knee_l"]).max() > 45.0
+    np.testing.assert_array_equal(out[:, [0, 1, 4, 7]], dev_poses[:, [0, 1, 4, 7]])
+
+
+def test_a_change_past_a_limit_is_folded_back_inside():
+    np.testing.assert_allclose(
+        augment._reflect(np.array([130.0, -10.0, 50.0]), 0, 120), [110, 10, 50]
+    )
+
+
+def test_postures_make_sitting_and_arms_in_front_common(dev_poses):
+    def share(p):
+        a = augment.joint_angles(p)
+        sit = (a["hip_flexion_l"] > 60) & (a["hip_flexion_r"] > 60) & (a["knee_l"] > 60)
+        front = (a["shoulder_flexion_l"] > 60) & (a["shoulder_flexion_r"] > 60)
+        return sit.mean(), front.mean()
+
+    out = augment.set_postures(np.random.default_rng(0), dev_poses, prob=0.5)
+    (sit0, front0), (sit1, front1) = share(dev_poses), share(out)
+    assert sit1 > 2 * sit0 and sit1 > 0.12, (sit0, sit1)
+    assert front1 > 1.5 * front0 and front1 > 0.1, (front0, front1)
+    np.testing.assert_allclose(
+        augment.bone_lengths(out), augment.bone_lengths(dev_poses), rtol=1e-5, atol=1e-3
+    )
+    assert augment.within_limits(augment.joint_angles(out), augment.LIMIT_TOL_DEG).all()
+
+
+def test_mirror_swaps_left_and_right(dev_poses):
+    out = augment.mirror(dev_poses)
+    left, right = list(skeleton.JOINTS_LEFT), list(skeleton.JOINTS_RIGHT)
+    reflected = dev_poses.copy()
+    reflected[..., 0] = 2 * dev_poses[:, :1, 0] - dev_poses[..., 0]
+    np.testing.assert_allclose(out[:, left], reflected[:, right], atol=1e-3)
+    np.testing.assert_allclose(out[:, right], reflected[:, left], atol=1e-3)
+    np.testing.assert_allclose(augment.mirror(out), dev_poses, atol=1e-3)
+    a, b = augment.joint_angles(dev_poses), augment.joint_angles(out)
+    np.testing.assert_allclose(b["knee_l"], a["knee_r"], atol=1e-3)
+    np.testing.assert_allclose(b["trunk_twist"], -a["trunk_twist"], atol=1e-2)
+
+
+def test_joint_placement_moves_only_the_named_joints_within_their_ranges(dev_poses):
+    out = augment.perturb_placement(np.random.default_rng(0), dev_poses, scale=1.0)
+    moved = [0, 1, 4, 8, 9, 10]
+    still = [j for j in range(17) if j not in moved]
+    np.testing.assert_array_equal(out[:, still], dev_poses[:, still])
+    shift = np.linalg.norm(out - dev_poses, axis=-1)
+    lengths = augment.bone_lengths(dev_poses)
+    r = augment.PLACEMENT_RANGES
+    bound_hip = np.hypot(
+        max(map(abs, r["hip_width"])) * lengths[:, [0, 3]].mean(1),
+        max(map(abs, r["hip_height"])) * lengths[:, [1, 4]].mean(1),
+    )
+    assert (shift[:, 1] <= bound_hip + 1e-3).all() and (shift[:, 4] <= bound_hip + 1e-3).all()
+    assert (shift[:, 0] <= 0.15 * lengths[:, 6] + 1e-3).all()
+    assert (shift[:, moved] > 0).mean() > 0.9
+
+
+@needs_dev
+def test_the_pipeline_augments_the_training_role_only():
+    cfg = ml_collections.ConfigDict(pipeline.default_data_config().to_dict())
+    cfg.name, cfg.path, cfg.rig = "mocap", str(DEV_NPZ), "any"
+    cfg.augment.copies = 3
+    cfg.augment.posture_prob = 0.3
+    cfg.augment.mirror_prob = 0.5
+    cfg.augment.synthetic_fraction = 0.1
+    cfg.proportions.spread = 1.0
+    plain = ml_collections.ConfigDict(cfg.to_dict())
+    plain.augment = augment.default_augment_config()
+    plain.proportions = augment.default_proportions_config()
+    train = pipeline.make_lifting_data(cfg, "train")
+    train0 = pipeline.make_lifting_data(plain, "train")
+    n_train = mocap.load_npz(DEV_NPZ, "train").num_frames
+    n_syn = round(0.1 * n_train)
+    assert len(train["x2d"]) == 3 * (n_train + n_syn) - 0  # the any rig keeps every pair
+    assert len(train0["x2d"]) == n_train
+    # Bodies differ between the copies of one pose.
+    ratios = augment.bone_lengths(train["y3d"][:3])
+    assert np.ptp(ratios, axis=0).max() > 5.0
+    val, val0 = pipeline.make_lifting_data(cfg, "val"), pipeline.make_lifting_data(plain, "val")
+    np.testing.assert_array_equal(val["y3d"], val0["y3d"])
+
+
+def test_bad_augmentation_settings_name_their_field():
+    a, b = augment.default_augment_config(), augment.default_proportions_config()
+    a.mirror_prob = 1.5
+    with pytest.raises(ValueError, match=r"augment\.mirror_prob"):
+        augment.check_configs(a, b)
+    a.mirror_prob, b.spread = 0.0, -1.0
+    with pytest.raises(ValueError, match=r"proportions\.spread"):
+        augment.check_configs(a, b)
+
+
+# ----------------------------------------------------------------------------- bone prior
+def test_band_bone_prior_is_zero_inside_and_quadratic_outside():
+    y = jnp.asarray(np.random.default_rng(0).normal(0, 300, (5, 17, 3)), jnp.float32)
+    r = np.asarray(losses.bone_ratios(y))
+    band = jnp.stack([jnp.asarray(r.min(0)), jnp.asarray(r.max(0))])
+    assert float(losses.bone_ratio_loss(y, band)) == 0.0
+    # Shift the band by 0.1 above every ratio: each bone pays (low - r)^2.
+    lifted = band.at[0].set(jnp.asarray(r.max(0) + 0.1)).at[1].set(jnp.asarray(r.max(0) + 1.0))
+    expected = np.mean(np.sum((r.max(0) + 0.1 - r) ** 2, axis=-1))
+    np.testing.assert_allclose(float(losses.bone_ratio_loss(y, lifted)), expected, rtol=1e-5)
+    with pytest.raises(ValueError, match="prior"):
+        losses.bone_ratio_loss(y, jnp.zeros((3, 16)))
+
+
+def test_band_of_a_population_covers_its_central_ratios():
+    y = jnp.asarray(np.random.default_rng(1).normal(0, 300, (400, 17, 3)), jnp.float32)
+    band = np.asarray(losses.bone_ratio_band(y, 0.9))
+    r = np.asarray(losses.bone_ratios(y))
+    inside = ((r >= band[0]) & (r <= band[1])).mean(axis=0)
+    np.testing.assert_allclose(inside, 0.9, atol=0.02)
+
+
+# ----------------------------------------------------------------------------- 2D noise
+def test_detector_profile_is_noisier_at_wrists_and_ankles_than_hips_and_shoulders():
+    p = keypoints.detector_noise_profile()
+    assert p.shape == (17,) and abs(p.mean() - 1.0) < 1e-6
+    for extremity in (3, 6, 13, 16):  # feet (ankles), wrists
+        for trunk in (1, 4, 11, 14):  # hips, shoulders
+            assert p[extremity] > p[trunk]
+
+
+def test_augment_2d_follows_the_per_joint_profile_and_swaps_limbs():
+    rng = np.random.default_rng(0)
+    x2d = jnp.asarray(rng.normal(0, 100, (4000, 17, 2)) + 500.0, jnp.float32)
+    profile = tuple(float(v) for v in keypoints.detector_noise_profile())
+    key = jax.random.key(0)
+    noisy = np.asarray(liftnet_task.augment_2d(key, x2d, (0.1, 0.0, 0.0, 0.0), profile))
+    per_joint = np.std(noisy - np.asarray(x2d), axis=(0, 2))
+    ratio = per_joint / per_joint.mean()
+    np.testing.assert_allclose(ratio, np.asarray(profile) / np.mean(profile), rtol=0.1)
+    swapped = np.asarray(liftnet_task.augment_2d(key, x2d, (0.0, 0.0, 0.0, 1.0)))
+    x = np.asarray(x2d)
+    arms = np.all(swapped[:, [12, 13, 15, 16]] == x[:, [15, 16, 12, 13]], axis=(1, 2))
+    legs = np.all(swapped[:, [5, 6, 2, 3]] == x[:, [2, 3, 5, 6]], axis=(1, 2))
+    assert np.all(arms ^ legs) and 0.4 < arms.mean() < 0.6
+    np.testing.assert_array_equal(
+        swapped[:, [0, 1, 4, 7, 8, 9, 10, 11, 14]], x[:, [0, 1, 4, 7, 8, 9, 10, 11, 14]]
+    )
+
+
+@needs_dev
+def test_missing_coco_keypoints_are_filled_like_a_detectors():
+    from epoch_jax.data import cameras
+
+    poses = mocap.load_npz(DEV_NPZ, "val").poses[:64]
+    cam, _ = cameras.any_cameras(
+        np.random.default_rng(0), poses, cameras.default_any_camera_config()
+    )
+    plain = np.asarray(keypoints.coco_like_h36m_2d(poses, cam))
+    none = np.asarray(keypoints.coco_like_h36m_2d_missing(poses, cam, np.zeros((64, 17), bool)))
+    np.testing.assert_allclose(none, plain, atol=1e-3)
+    missing = np.zeros((64, 17), bool)
+    missing[:, 9] = True  # the left wrist
+    filled = np.asarray(keypoints.coco_like_h36m_2d_missing(poses, cam, missing))
+    assert np.isfinite(filled).all()
+    assert np.abs(filled[:, 13] - plain[:, 13]).max() > 1.0  # the left wrist is rebuilt
+    np.testing.assert_allclose(
+        filled[:, [1, 2, 3, 14, 15, 16]], plain[:, [1, 2, 3, 14, 15, 16]], atol=1e-3
+    )
