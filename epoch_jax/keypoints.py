@@ -182,6 +182,56 @@ FACE_NOSE = (0.12, 1.05, 0.0)
 NECK_FROM_FACE = (0.036, 0.066, 0.727, 0.172)
 HEAD_FROM_FACE = (-0.861, 0.617, 1.474, -0.230)
 
+# Per-joint accuracy of a modern 2D detector: HRNet-W32 on the MPII validation set, PCKh@0.5
+# in percent (Sun et al., "Deep High-Resolution Representation Learning for Human Pose
+# Estimation", CVPR 2019, Table 3): the joints' relative noise in `detector_noise_profile`.
+DETECTOR_PCKH = {
+    "head": 97.1,
+    "shoulder": 95.9,
+    "elbow": 90.3,
+    "wrist": 86.4,
+    "hip": 89.1,
+    "knee": 87.1,
+    "ankle": 83.3,
+}
+# The H36M-17 joint each detector part gives; the pelvis, spine and thorax are midpoints of
+# two (hips, shoulders) or four (spine) detections, so their noise is the part's / sqrt(n).
+_H36M_NOISE_SOURCE = (
+    ("hip", 2), ("hip", 1), ("knee", 1), ("ankle", 1), ("hip", 1), ("knee", 1), ("ankle", 1),
+    ("hip_shoulder", 4), ("shoulder", 2), ("head", 1), ("head", 1), ("shoulder", 1),
+    ("elbow", 1), ("wrist", 1), ("shoulder", 1), ("elbow", 1), ("wrist", 1),
+)  # fmt: skip
+
+
+def detector_noise_profile() -> np.ndarray:
+    """(17,) relative 2D noise std of each H36M-17 joint for detector keypoints, mean 1.
+
+    A detection within a radius r of the truth has probability 1 - exp(-r^2 / (2 sigma^2))
+    under isotropic 2D Gaussian noise, so a PCKh of P at one threshold gives sigma
+    proportional to 1 / sqrt(-2 ln(1 - P)) (`DETECTOR_PCKH`): wrists and ankles noisiest,
+    then knees, hips and elbows, shoulders and the head least. Midpoint joints average their
+    sources (`_H36M_NOISE_SOURCE`).
+    """
+    sigma = {k: 1.0 / np.sqrt(-2.0 * np.log(1.0 - v / 100.0)) for k, v in DETECTOR_PCKH.items()}
+    sigma["hip_shoulder"] = float(np.hypot(sigma["hip"], sigma["shoulder"]) / np.sqrt(2.0))
+    profile = np.array([sigma[part] / np.sqrt(n) for part, n in _H36M_NOISE_SOURCE])
+    return (profile / profile.mean()).astype(np.float32)
+
+
+def coco_like_h36m_2d_missing(y3d_world, cam: camera.Camera, missing) -> jax.Array:
+    """`coco_like_h36m_2d` with the COCO-17 keypoints `missing` (..., 17) bool dropped and
+    filled as a detector's are (`fill_missing`): (..., 17, 3) world mm -> (..., 17, 2) px."""
+    y3d_world = _points("y3d_world", y3d_world, skeleton.NUM_JOINTS, (3,))
+    camera.check_camera(cam, "y3d_world", y3d_world.shape[:-2])
+    return _coco_missing_jit(y3d_world, cam, jnp.asarray(missing, bool))
+
+
+@jax.jit
+def _coco_missing_jit(y3d_world, cam, missing):
+    coco = camera.project(coco17_from_h36m(y3d_world), cam)
+    return h36m_joints_from_coco17(fill_missing(coco, missing))
+
+
 # Missing-keypoint policy (module docstring).
 DEFAULT_MIN_CONF = 0.3
 MIN_VISIBLE = 3

@@ -12,7 +12,8 @@ every leading (batch) dimension:
 - `nf_loss(x2d, flow_prior)`: -log p of the normalised 2D pose under the frozen flow, scaled
   to ~[0, 1] by the flow's (low, span) (`flows.nf_loss`).
 - `bone_ratio_loss(y)`: ElePose's prior on the ratios of the 16 bone lengths to their mean,
-  sum over bones of the squared difference, scale-free.
+  sum over bones of the squared difference, scale-free; or, given a band (`bone_ratio_band`),
+  zero inside a population's range of ratios and quadratic outside it.
 - `limbs_loss(y)`: the paper's fold constraint on knees and elbows (eq. 3), on the cosines of
   the limb segments with the body normal and with the fold direction per limb from
   `skeleton.LIMB_FOLD_SIGN`; `form="paper"` is eq. 3 as written (`limb_fold_paper`).
@@ -209,22 +210,39 @@ def bone_ratios(y: jax.Array) -> jax.Array:
 
 
 def bone_ratio_loss(y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR) -> jax.Array:
-    """L_bone (ElePose): mean over poses of sum_bones (r - prior)^2, r = `bone_ratios(y)`.
+    """L_bone: mean over poses of a per-bone penalty on r = `bone_ratios(y)`.
 
     Args:
       y: (..., J, 3).
-      prior: (16,) target ratios in `skeleton.BONES` order (the Human3.6M prior by default);
-        None for the batch's own mean ratios (no gradient), which suits a dataset whose
-        proportions differ from Human3.6M's.
+      prior: the target, in `skeleton.BONES` order:
+        - (16,) ratios: ElePose's sum_bones (r - prior)^2 (the Human3.6M prior by default);
+        - (2, 16) a band (low, high) of plausible ratios: sum_bones of the squared distance
+          of r outside [low, high], zero inside (`bone_ratio_band`: a population of people,
+          not one body);
+        - None: the batch's own mean ratios (no gradient), which suits a dataset whose
+          proportions differ from Human3.6M's.
     """
     r = bone_ratios(y)
+    nb = len(skeleton.BONES)
     if prior is None:
         target = jax.lax.stop_gradient(jnp.mean(r.reshape(-1, r.shape[-1]), axis=0))
-    else:
-        target = jnp.asarray(prior, r.dtype)
-        if target.shape != (len(skeleton.BONES),):
-            raise ValueError(f"prior: expected shape ({len(skeleton.BONES)},), got {target.shape}")
+        return jnp.mean(jnp.sum((r - target) ** 2, axis=-1))
+    target = jnp.asarray(prior, r.dtype)
+    if target.shape == (2, nb):
+        below = jax.nn.relu(target[0] - r)
+        above = jax.nn.relu(r - target[1])
+        return jnp.mean(jnp.sum(below**2 + above**2, axis=-1))
+    if target.shape != (nb,):
+        raise ValueError(f"prior: expected shape ({nb},) or (2, {nb}), got {target.shape}")
     return jnp.mean(jnp.sum((r - target) ** 2, axis=-1))
+
+
+def bone_ratio_band(y: jax.Array, coverage: float = 0.95) -> jax.Array:
+    """(2, 16) the central `coverage` interval of each bone's ratio over poses (N, J, 3): the
+    band of `bone_ratio_loss` that a population's plausible proportions fill."""
+    r = bone_ratios(y).reshape(-1, len(skeleton.BONES))
+    tail = (1.0 - coverage) / 2.0
+    return jnp.quantile(r, jnp.asarray([tail, 1.0 - tail]), axis=0)
 
 
 def body_normal(y: jax.Array) -> jax.Array:

@@ -255,12 +255,12 @@ def test_augment_2d_is_detector_like_noise_in_units_of_the_pose_size():
     x2d = jnp.asarray(rng.normal(0, 100, (4000, 17, 2)) + 500.0, jnp.float32)
     scale = np.asarray(normalization.pose_scale(x2d))
     key = jax.random.key(0)
-    clean = liftnet_task.augment_2d(key, x2d, (0.0, 0.0, 0.0))
+    clean = liftnet_task.augment_2d(key, x2d, (0.0, 0.0, 0.0, 0.0))
     np.testing.assert_array_equal(clean, x2d)
-    noisy = np.asarray(liftnet_task.augment_2d(key, x2d, (0.1, 0.0, 0.0)))
+    noisy = np.asarray(liftnet_task.augment_2d(key, x2d, (0.1, 0.0, 0.0, 0.0)))
     rel = (noisy - np.asarray(x2d)) / scale[:, None, None]
     # Per-pose std ~ U[0, 0.1]: overall variance 0.1^2 / 3.
     np.testing.assert_allclose(np.std(rel), 0.1 / np.sqrt(3.0), rtol=0.05)
-    out = np.asarray(liftnet_task.augment_2d(key, x2d, (0.0, 0.05, 1.0)))
+    out = np.asarray(liftnet_task.augment_2d(key, x2d, (0.0, 0.05, 1.0, 0.0)))
     moved = np.any(out != np.asarray(x2d), axis=-1)
     np.testing.assert_allclose(moved.mean(), 0.05, atol=0.01)  # outlier joints

@@ -23,7 +23,10 @@ training 2D poses, or on random-camera views of a fixed rig's training split
 The bone-ratio target (`config.loss.bone_prior`): "h36m" (ElePose's Human3.6M prior,
 `skeleton.BONE_RATIO_PRIOR`), "data" (the mean ratios of the training set's 3D poses, computed
 once; this is how ElePose's prior was obtained for Human3.6M, and it suits datasets with other
-skeleton conventions) or "batch" (the batch's own mean ratios, no external prior).
+skeleton conventions), "range" (zero inside the central `BONE_RANGE_COVERAGE` of each bone's
+ratios over the training poses, quadratic outside: a population of bodies, for data whose
+proportions are augmented, `config.data.proportions`) or "batch" (the batch's own mean
+ratios, no external prior).
 
 State: `training.state.TrainState` with `params` = LiftNet's Flax params and
 `extra = {"flow_prior": {"params", "low", "span"} | None, "bone_prior": (16,) | None}`.
@@ -53,6 +56,7 @@ from epoch_jax import (
     camera,
     cycle,
     flows,
+    keypoints,
     losses,
     metrics,
     normalization,
@@ -69,7 +73,11 @@ from epoch_jax.training.state import TrainState
 
 LIFTED_PNG = "liftnet_lifted.png"
 SUPERVISIONS = ("none", "full")
-BONE_PRIORS = ("h36m", "data", "batch")
+BONE_PRIORS = ("h36m", "data", "range", "batch")
+# `config.data.noise_2d.joint_profile`: the same std for every joint, or a detector's
+# (`keypoints.detector_noise_profile`: wrists and ankles noisiest).
+JOINT_PROFILES = ("uniform", "detector")
+BONE_RANGE_COVERAGE = 0.95  # the "range" prior: the central 95% of each bone's training ratios
 _NUM_PNG_ROWS = 4
 _BONE_PRIOR_POSES = 20_000  # poses for the "data" bone-ratio prior (a mean: plenty)
 
@@ -83,7 +91,9 @@ class Settings(NamedTuple):
     supervised: bool
     weights: dict
     angle_range_deg: tuple[float, float]
-    noise_2d: tuple[float, float, float]  # (std, outlier_prob, outlier_std): `augment_2d`
+    # (std, outlier_prob, outlier_std, swap_prob): `augment_2d`
+    noise_2d: tuple[float, float, float, float]
+    joint_noise: tuple[float, ...] | None  # (17,) relative std per joint; None: the same
     second_lift_root: str  # `cycle.SECOND_LIFT_ROOTS`
     l2d_unit: str  # `losses.L2D_UNITS`
     limbs: str  # `losses.LIMBS_FORMS`
@@ -110,12 +120,20 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
     weights = {k: float(config.loss[k]) for k in losses.DEFAULT_WEIGHTS}
     low, high = (float(a) for a in config.cycle.angle_range_deg)
     nz = config.data.noise_2d
-    noise = (float(nz.std), float(nz.outlier_prob), float(nz.outlier_std))
-    if min(noise) < 0.0 or noise[1] > 1.0:
+    noise = (float(nz.std), float(nz.outlier_prob), float(nz.outlier_std), float(nz.swap_prob))
+    if min(noise) < 0.0 or noise[1] > 1.0 or noise[3] > 1.0:
         raise ValueError(
             "config.data.noise_2d: expected std >= 0, 0 <= outlier_prob <= 1, outlier_std >= 0, "
-            f"got {nz.to_dict()}"
+            f"0 <= swap_prob <= 1, got {nz.to_dict()}"
         )
+    if nz.joint_profile not in JOINT_PROFILES:
+        raise ValueError(
+            f"config.data.noise_2d.joint_profile: expected one of {JOINT_PROFILES}, "
+            f"got {nz.joint_profile!r}"
+        )
+    joint_noise = None
+    if nz.joint_profile == "detector":
+        joint_noise = tuple(float(v) for v in keypoints.detector_noise_profile())
     for name, value, allowed in (
         ("model.second_lift_root", config.model.second_lift_root, cycle.SECOND_LIFT_ROOTS),
         ("loss.l2d_unit", config.loss.l2d_unit, losses.L2D_UNITS),
@@ -129,21 +147,31 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
         weights,
         (low, high),
         noise,
+        joint_noise,
         config.model.second_lift_root,
         config.loss.l2d_unit,
         config.loss.limbs,
     )
 
 
-def augment_2d(key: jax.Array, x2d: jax.Array, noise: tuple[float, float, float]) -> jax.Array:
+def augment_2d(
+    key: jax.Array,
+    x2d: jax.Array,
+    noise: tuple[float, float, float, float],
+    joint_noise: tuple[float, ...] | None = None,
+) -> jax.Array:
     """Detector-like 2D noise (`config.data.noise_2d`), in units of each pose's 2D size.
 
     Each pose draws its own Gaussian std uniformly from [0, std] (detections are sometimes
-    sharp, sometimes not); each joint is, with probability `outlier_prob`, moved by a further
-    N(0, outlier_std^2) per axis (a joint put on the wrong limb or the background). The unit
-    is the pose's mean root-to-joint distance in pixels (`normalization.pose_scale`), so the
-    noise is the same for a person 100 px or 2,000 px tall; for a person ~400 px tall that
-    unit is ~110 px, so 5 px of noise is ~0.045 of it.
+    sharp, sometimes not), times each joint's relative std `joint_noise` (17,) when given
+    (`keypoints.detector_noise_profile`: wrists and ankles noisier than hips and shoulders);
+    each joint is, with probability `outlier_prob`, moved by a further N(0, outlier_std^2)
+    per axis (a joint put on the wrong limb or the background); with probability `swap_prob`
+    a pose has the left and right of its arms or of its legs exchanged (a detector's
+    left-right confusion, one pair of limbs at a time). The unit is the pose's mean
+    root-to-joint distance in pixels (`normalization.pose_scale`), so the noise is the same
+    for a person 100 px or 2,000 px tall; for a person ~400 px tall that unit is ~110 px,
+    so 5 px of noise is ~0.045 of it.
 
     The noisy copy is what the network *sees* in the first lift (`cycle.run_cycle`'s
     `seen_x2d`); the cycle's geometry (the rays the depths apply to, the rotation, the second
@@ -154,13 +182,37 @@ def augment_2d(key: jax.Array, x2d: jax.Array, noise: tuple[float, float, float]
     Args:
       x2d: (B, J, 2) px. Returns: (B, J, 2) px.
     """
-    std, p_out, out_std = noise
-    k_std, k_gauss, k_pick, k_out = jax.random.split(key, 4)
+    std, p_out, out_std, p_swap = noise
+    k_std, k_gauss, k_pick, k_out, k_swap, k_limb = jax.random.split(key, 6)
     scale = jax.lax.stop_gradient(normalization.pose_scale(x2d))[:, None, None]
     per_pose = std * jax.random.uniform(k_std, (x2d.shape[0], 1, 1))
+    if joint_noise is not None:
+        per_pose = per_pose * jnp.asarray(joint_noise, x2d.dtype)[None, :, None]
+    if p_swap > 0.0:
+        x2d = _swap_limbs(k_swap, k_limb, x2d, p_swap)
     x2d = x2d + scale * per_pose * jax.random.normal(k_gauss, x2d.shape)
     outlier = jax.random.bernoulli(k_pick, p_out, x2d.shape[:-1])[..., None]
     return x2d + outlier * scale * out_std * jax.random.normal(k_out, x2d.shape)
+
+
+# Limb joints a detector's left-right confusion exchanges (`augment_2d`), H36M-17 indices:
+# the elbows and wrists, or the knees and ankles.
+_SWAP_ARMS = ((12, 15), (13, 16))
+_SWAP_LEGS = ((5, 2), (6, 3))
+
+
+def _swap_limbs(k_swap, k_limb, x2d: jax.Array, prob: float) -> jax.Array:
+    """(B, 17, 2) with, per pose with probability `prob`, the arms' or the legs' left and
+    right joints exchanged."""
+    swap = jax.random.bernoulli(k_swap, prob, x2d.shape[:1])
+    arms = jax.random.bernoulli(k_limb, 0.5, x2d.shape[:1])
+    perm_arms = np.arange(skeleton.NUM_JOINTS)
+    perm_legs = np.arange(skeleton.NUM_JOINTS)
+    for perm, pairs in ((perm_arms, _SWAP_ARMS), (perm_legs, _SWAP_LEGS)):
+        for a, b in pairs:
+            perm[a], perm[b] = b, a
+    swapped = jnp.where(arms[:, None, None], x2d[:, perm_arms], x2d[:, perm_legs])
+    return jnp.where(swap[:, None, None], swapped, x2d)
 
 
 def make_model(config: ml_collections.ConfigDict, dtype=None) -> liftnet.LiftNet:
@@ -216,7 +268,9 @@ def train_step(
     if any(settings.noise_2d):  # a separate key, so noise-free runs keep their angles
         # The network sees noisy 2D; the cycle's geometry stays the clean 2D, so the noise
         # does not corrupt the self-supervision (augment_2d).
-        seen = augment_2d(jax.random.fold_in(key, 1), batch["x2d"], settings.noise_2d)
+        seen = augment_2d(
+            jax.random.fold_in(key, 1), batch["x2d"], settings.noise_2d, settings.joint_noise
+        )
         batch = {**batch, "seen_x2d": seen}
     angle = cycle.sample_angles(key, batch["x2d"].shape[:1], settings.angle_range_deg)
     grad_fn = jax.value_and_grad(functools.partial(loss, model, settings), has_aux=True)
@@ -337,7 +391,8 @@ class LiftNetTask:
 
     @staticmethod
     def bone_prior(config: ml_collections.ConfigDict, train: dict) -> jax.Array | None:
-        """The bone-ratio target of `config.loss.bone_prior` (None: the batch mean)."""
+        """The bone-ratio target of `config.loss.bone_prior`: (16,) ratios, a (2, 16) band
+        ("range"), or None (the batch mean)."""
         kind = config.loss.bone_prior
         if kind == "h36m":
             return jnp.asarray(skeleton.BONE_RATIO_PRIOR)
@@ -345,7 +400,10 @@ class LiftNetTask:
             return None
         y3d = np.asarray(train["y3d"])
         pick = np.linspace(0, len(y3d) - 1, min(len(y3d), _BONE_PRIOR_POSES)).astype(int)
-        ratios = jax.jit(losses.bone_ratios)(jnp.asarray(y3d[pick]))
+        poses = jnp.asarray(y3d[pick])
+        if kind == "range":
+            return losses.bone_ratio_band(poses, BONE_RANGE_COVERAGE).astype(jnp.float32)
+        ratios = jax.jit(losses.bone_ratios)(poses)
         return jnp.mean(ratios, axis=0).astype(jnp.float32)
 
     def init_state(self, config, key, train) -> tuple[TrainState, Callable]:
