@@ -42,7 +42,7 @@ from __future__ import annotations
 import ml_collections
 
 from epoch_jax import cycle, flows, losses
-from epoch_jax.data import cameras
+from epoch_jax.data import augment, cameras
 from epoch_jax.models import liftnet
 from epoch_jax.training import sharding
 
@@ -85,9 +85,23 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # Detector-like 2D noise added to every training batch (training/liftnet_task.augment_2d),
     # in units of the pose's 2D size (mean root-to-joint distance): 0 = off (paper presets).
     # Only the network sees the noise; the cycle keeps the clean 2D (liftnet_task.augment_2d).
+    # `joint_profile`: "uniform" or "detector" (per-joint std, wrists and ankles noisiest:
+    # keypoints.detector_noise_profile); `swap_prob`: a pose's arms or legs swapped left-right.
     config.data.noise_2d = ml_collections.ConfigDict(
-        {"std": 0.0, "outlier_prob": 0.0, "outlier_std": 0.0}
+        {
+            "std": 0.0,
+            "outlier_prob": 0.0,
+            "outlier_std": 0.0,
+            "joint_profile": "uniform",
+            "swap_prob": 0.0,
+        }
     )
+    config.data.coco_fraction = 0.0  # share of the pairs through the COCO-detector route
+    config.data.coco_missing_prob = 0.0  # of those, COCO keypoints dropped and filled in
+    # 3D augmentation of the training poses (data/augment.py): more motion and every body.
+    # Off here and in the paper presets; the release preset turns it on.
+    config.data.augment = augment.default_augment_config()
+    config.data.proportions = augment.default_proportions_config()
     # "Estimated cameras": the model is given a perturbed camera (train and val) while the 2D
     # was rendered through the true one; zeros = the true camera. The paper's LiftNet consumes
     # estimated cameras; cameras.estimated_camera_noise_config() holds a plausible level.
@@ -119,7 +133,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # Weights of the supplementary: lambda = 10 on L2D and L_bone, 0.1 on L_limbs.
     config.loss = ml_collections.ConfigDict(dict(losses.DEFAULT_WEIGHTS))
     config.loss.w_nf = 10.0  # the supplementary: 1, which does not train (see the docstring)
-    config.loss.bone_prior = "data"  # "h36m", "data" or "batch" (training/liftnet_task.py)
+    # "h36m", "data", "range" or "batch" (training/liftnet_task.py)
+    config.loss.bone_prior = "data"
     config.loss.l2d_unit = "pose"  # "pose": in units of the 2D pose's size; "px": the paper's
     config.loss.limbs = "unit"  # "unit": cosines, per-limb fold sign; "paper": eq. 3 as written
 
@@ -202,16 +217,33 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         # through cameras as people have them (cameras.any_cameras, 8 per pose), half of the
         # 2D through the COCO-detector route and detector-like noise on every batch, so that
         # it lifts a phone's or a detector's 2D as well as a studio's. The stand-in prior
-        # sees the same views (the training 2D), in the viewing frame.
+        # sees the same views (the training 2D), in the viewing frame. (Before issue 24: 8
+        # cameras per pose, no 3D augmentation, isotropic noise, the "data" bone prior.)
         config.data.name = "mocap"
         config.data.path = "../shared/data/cmu_mocap17_dev.npz"
         config.data.rig = "any"
-        config.data.cameras_per_pose = 8
         config.data.coco_fraction = 0.5
         config.data.split = ml_collections.ConfigDict({"train": "all", "val": "val"})
         config.data.noise_2d.std = 0.08
         config.data.noise_2d.outlier_prob = 0.01
         config.data.noise_2d.outlier_std = 0.3
+        # For any person (issue 24): detector-grade 2D (per-joint noise, left-right swaps,
+        # missing COCO keypoints filled in), and 3D poses augmented before rendering: every
+        # pose 8 times, each copy with its own body (proportions and stature), posture, joint
+        # angles, mirror image and joint placement, then its own camera; the bone prior a
+        # band that admits the augmented population.
+        config.data.noise_2d.joint_profile = "detector"
+        config.data.noise_2d.swap_prob = 0.02
+        config.data.coco_missing_prob = 0.03
+        config.data.cameras_per_pose = 1
+        config.data.augment.copies = 8
+        config.data.augment.posture_prob = 0.3
+        config.data.augment.angle_prob = 0.3
+        config.data.augment.angle_max_deg = 45.0
+        config.data.augment.mirror_prob = 0.5
+        config.data.augment.placement = 1.0
+        config.data.proportions.spread = 1.5
+        config.loss.bone_prior = "range"
         config.model.bone_length_mm = _CMU_BONE_MM
         config.flow.quick_steps = 3000
         config.train.steps = 8000

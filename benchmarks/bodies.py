@@ -1,0 +1,265 @@
+"""Body-type benchmark (issue 24, "Measure it"): LiftNet on the same poses with other bodies,
+on motion it never saw, and on detector-grade 2D.
+
+    .venv/bin/python benchmarks/bodies.py --workdir=RUN [--workdir=RUN2 ...] [--bundled] \\
+        --data=../shared/data/cmu_mocap17_dev.npz --split=val [--unseen-split=unseen] --out=DIR
+
+Every model (`--workdir`: a LiftNet run; `--bundled`: the packaged model) lifts the same 3D
+poses of `--split` (placed as `benchmarks/cameras.py` places them), re-targeted onto each body
+type of `body_types()` (`augment.retarget`: every bone keeps its direction, only its length
+changes; the body stands on the floor it stood on), through two camera sets:
+- `rig`: the four Human3.6M cameras (S1), every pose in each;
+- `any`: `cameras.any_cameras` with the "any" rig's default distribution, 2 cameras per pose
+  (fixed seed), the training distribution of the release preset.
+
+Body types (lengths per bone, left and right equal):
+- `own`: the poses' own skeletons (the reference of every ratio);
+- `h36m`: Human3.6M's mean proportions (`skeleton.BONE_RATIO_PRIOR`) at the pose's own mean
+  bone length (the population length);
+- `hips_wide` / `hips_narrow`: `h36m` with the hip width x1.25 / x0.75;
+- `shoulders_broad` / `shoulders_narrow`: the shoulder width x1.2 / x0.8;
+- `torso_long` / `torso_short`: both spine bones x1.15 / x0.85;
+- `limbs_long` / `limbs_short`: every arm and leg bone x1.15 / x0.85;
+- `adult_1.50m` / `adult_1.95m`: `h36m` scaled to a stature of 1.50 m / 1.95 m (stature =
+  (pelvis to head top along the spine + thigh + shin) / (1 - 0.039), the ankle height being
+  0.039 of stature: Drillis & Contini's segment proportions, as in Winter, "Biomechanics and
+  Motor Control of Human Movement", Fig. 4.1).
+
+With `--unseen-split=NAME` the sequences of that split of the same npz (motion a twin was not
+trained on; BENCHMARKS.md names them) are scored the same way on their own skeletons
+(`unseen_rig`, `unseen_any`).
+
+Noise rows (the `own` rig pairs; the floor is the PA-MPJPE of the true depths on the noisy
+rays, what a lift that back-projects the 2D it is given cannot beat): `noise5`, `noise10`
+(isotropic N(0, sigma^2) px), `detector5` (per-joint std of
+`keypoints.detector_noise_profile`, mean 5 px: wrists and ankles noisiest).
+
+Ratios: each row's PA-MPJPE over the same model's `own` row through the same cameras (the
+noise and unseen rows: over `own` `rig`). Targets (issue 24): every body type within 1.05x;
+`noise5` within 1.25x. Prints one JSON line per (model, row), a markdown table, and writes
+`--out/bodies.json` and `--out/bodies.png` (PA-MPJPE ratio per body type and model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/cameras.py
+
+import cameras as camera_bench
+
+from epoch_jax import keypoints, skeleton
+from epoch_jax.data import augment, cameras, render
+
+ANKLE_HEIGHT_SHARE = 0.039  # of stature (Drillis & Contini; Winter, Fig. 4.1)
+_SPINE_TO_HEAD = (6, 7, 8, 9)  # bones pelvis -> spine -> thorax -> neck/nose -> head top
+_LEG = (1, 2)  # right thigh, shin (left equal)
+_LIMB_BONES = (1, 2, 4, 5, 11, 12, 14, 15)
+BODY_GROUP_SCALES = {
+    "hips_wide": ("hip_width", 1.25),
+    "hips_narrow": ("hip_width", 0.75),
+    "shoulders_broad": ("shoulder_width", 1.2),
+    "shoulders_narrow": ("shoulder_width", 0.8),
+    "torso_long": ("torso", 1.15),
+    "torso_short": ("torso", 0.85),
+}
+STATURES_MM = {"adult_1.50m": 1500.0, "adult_1.95m": 1950.0}
+BODIES = (
+    "own", "h36m", *BODY_GROUP_SCALES, "limbs_long", "limbs_short", *STATURES_MM,
+)  # fmt: skip
+CAMERA_SETS = ("rig", "any")
+NOISE_ROWS = {"noise5": (5.0, False), "noise10": (10.0, False), "detector5": (5.0, True)}
+TARGET_BODY = 1.05
+TARGET_NOISE5 = 1.25
+
+
+def stature_mm(lengths: np.ndarray) -> np.ndarray:
+    """(N,) standing height of (N, 16) bone lengths (module docstring)."""
+    upright = lengths[:, list(_SPINE_TO_HEAD)].sum(1) + lengths[:, list(_LEG)].sum(1)
+    return upright / (1.0 - ANKLE_HEIGHT_SHARE)
+
+
+def body_types(poses: np.ndarray) -> dict[str, np.ndarray]:
+    """{body: (N, 16) bone lengths} for (N, 17, 3) poses (`BODIES`, module docstring)."""
+    own = augment.symmetric_lengths(augment.bone_lengths(poses))
+    h36m = augment.symmetric_lengths(
+        skeleton.BONE_RATIO_PRIOR[None].astype(np.float64) * own.mean(1, keepdims=True)
+    )
+    out = {"own": own, "h36m": h36m}
+    for name, (group, factor) in BODY_GROUP_SCALES.items():
+        lengths = h36m.copy()
+        lengths[:, list(augment.BONE_GROUPS[group])] *= factor
+        out[name] = lengths
+    for name, factor in (("limbs_long", 1.15), ("limbs_short", 0.85)):
+        lengths = h36m.copy()
+        lengths[:, list(_LIMB_BONES)] *= factor
+        out[name] = lengths
+    for name, height in STATURES_MM.items():
+        out[name] = h36m * (height / stature_mm(h36m))[:, None]
+    return out
+
+
+def _through(poses: np.ndarray, which: str, seed: int) -> dict:
+    if which == "rig":
+        data = render.render(
+            poses, cameras.h36m_rig("S1"), image_size=cameras.H36M_IMAGE_SIZE, pairing="rig"
+        )
+    else:
+        repeated = np.repeat(poses, 2, axis=0)
+        cfg = cameras.default_any_camera_config()
+        cam, size = cameras.any_cameras(np.random.default_rng([seed, 7]), repeated, cfg)
+        data = render.render(repeated, cam, image_size=size, pairing="paired")
+    data.pop("drops")
+    return data
+
+
+def _noisy(rig: dict, sigma: float, detector: bool, rng: np.random.Generator) -> dict:
+    row = dict(rig)
+    std = sigma * (keypoints.detector_noise_profile()[None, :, None] if detector else 1.0)
+    row["x2d"] = (rig["x2d"] + std * rng.standard_normal(rig["x2d"].shape)).astype(np.float32)
+    return row
+
+
+def build_rows(poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0) -> dict[str, dict]:
+    """{row name: lifting data (x2d, y3d, cam, ...)}: `<body>_<cameras>`, the noise rows
+    and, given `unseen` poses, `unseen_<cameras>`. Deterministic given `seed`."""
+    rows = {}
+    for body, lengths in body_types(poses).items():
+        shaped = augment._ground_like(augment.retarget(poses, lengths), poses)
+        for which in CAMERA_SETS:
+            rows[f"{body}_{which}"] = _through(shaped, which, seed)
+    rng = np.random.default_rng([seed, 8])
+    for name, (sigma, detector) in NOISE_ROWS.items():
+        rows[name] = _noisy(rows["own_rig"], sigma, detector, rng)
+        rows[name]["floor_pa_mpjpe"] = camera_bench._floor(rows[name])
+    if unseen is not None:
+        for which in CAMERA_SETS:
+            rows[f"unseen_{which}"] = _through(unseen, which, seed)
+    return rows
+
+
+def reference_row(name: str) -> str:
+    """The row a row's ratio is taken against (module docstring)."""
+    if name in NOISE_ROWS or name.startswith("unseen_"):
+        return "own_rig"
+    return f"own_{name.rsplit('_', 1)[1]}"
+
+
+def markdown_table(results: dict) -> str:
+    models = list(results["models"])
+    head = ["row", "pairs", *models]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, meta in results["rows"].items():
+        cells = [name, str(meta["pairs"])]
+        for m in models:
+            r = results["models"][m][name]
+            cell = f"{r['pa_mpjpe']:.1f} / {r['n_mpjpe']:.1f}"
+            if not name.startswith("own_"):
+                cell += f" ({r['ratio']:.2f}x)"
+            cells.append(cell)
+        lines.append("| " + " | ".join(cells) + " |")
+    floors = ", ".join(
+        f"{n} {m['floor_pa_mpjpe']:.1f}"
+        for n, m in results["rows"].items()
+        if "floor_pa_mpjpe" in m
+    )
+    lines.append(
+        "\nPA-MPJPE / N-MPJPE mm (PA-MPJPE ratio to the model's `own` row through the same "
+        f"cameras; noise and unseen rows: to `own_rig`). Noisy-ray floors (PA-MPJPE): {floors}."
+    )
+    return "\n".join(lines)
+
+
+def plot(path: str, results: dict) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    models = list(results["models"])
+    names = [n for n in results["rows"] if not n.startswith("own_")]
+    fig = Figure(figsize=(max(8.0, 0.45 * len(names)), 4.2))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    width = 0.8 / max(len(models), 1)
+    x = np.arange(len(names))
+    for i, m in enumerate(models):
+        values = [results["models"][m][n]["ratio"] for n in names]
+        ax.bar(x - 0.4 + (i + 0.5) * width, values, width, color=f"C{i % 10}", label=m)
+    ax.axhline(1.0, color="k", linewidth=0.8)
+    ax.axhline(TARGET_BODY, color="k", linestyle="--", linewidth=0.8)
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, rotation=40, ha="right", fontsize=7)
+    ax.set_ylabel("PA-MPJPE / own skeleton's")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title(
+        f"CMU {results['split']} poses ({results['num_poses']}) on other bodies", fontsize=9
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workdir", action="append", default=[], help="LiftNet run (repeatable)")
+    ap.add_argument("--bundled", action="store_true", help="also the packaged model")
+    ap.add_argument("--data", default="../shared/data/cmu_mocap17_dev.npz", help="mocap npz")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--unseen-split", default="", help="a split of motion held out of training")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-poses", type=int, default=0, help="evenly spaced subset (0: all)")
+    ap.add_argument("--batch", type=int, default=512, help="poses per jitted lift")
+    ap.add_argument("--out", default="", help="folder for bodies.json and bodies.png")
+    args = ap.parse_args(argv)
+    if not args.workdir and not args.bundled:
+        ap.error("expected at least one model: --workdir=RUN and/or --bundled")
+    if args.batch < 1 or args.max_poses < 0:
+        ap.error("--batch: expected >= 1; --max-poses: expected >= 0")
+    t0 = time.perf_counter()
+    models = camera_bench.load_models(args.workdir, args.bundled)
+    poses, _ = camera_bench.load_poses(args.data, args.split, args.max_poses)
+    unseen = None
+    if args.unseen_split:
+        unseen, _ = camera_bench.load_poses(args.data, args.unseen_split, args.max_poses)
+    rows = build_rows(poses, unseen, args.seed)
+    results = {
+        "data": str(args.data),
+        "split": args.split,
+        "unseen_split": args.unseen_split,
+        "num_poses": int(poses.shape[0]),
+        "rows": {
+            n: {"pairs": int(r["x2d"].shape[0])}
+            | ({"floor_pa_mpjpe": r["floor_pa_mpjpe"]} if "floor_pa_mpjpe" in r else {})
+            for n, r in rows.items()
+        },
+        "models": {},
+    }
+    for label, params, info in models:
+        scores = {n: camera_bench.score_row(params, r, args.batch) for n, r in rows.items()}
+        entry = {}
+        for n, s in scores.items():
+            ratio = s["pa_mpjpe"] / scores[reference_row(n)]["pa_mpjpe"]
+            entry[n] = {k: round(v, 3) for k, v in s.items()} | {"ratio": round(ratio, 4)}
+            print(json.dumps({"model": label, "row": n, **entry[n]}), flush=True)
+        results["models"][label] = entry
+        results.setdefault("model_info", {})[label] = info
+    results["wall_s"] = round(time.perf_counter() - t0, 1)
+    print(markdown_table(results))
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "bodies.json"), "w") as fh:
+            json.dump(results, fh, indent=1)
+        plot(os.path.join(args.out, "bodies.png"), results)
+    return results
+
+
+if __name__ == "__main__":
+    from epoch_jax import cli  # one error boundary for every command (exit 2: bad input)
+
+    cli.run_cli(main, prog="benchmarks/bodies.py")
