@@ -231,3 +231,38 @@ def test_missing_coco_keypoints_are_filled_like_a_detectors():
     np.testing.assert_allclose(
         filled[:, [1, 2, 3, 14, 15, 16]], plain[:, [1, 2, 3, 14, 15, 16]], atol=1e-3
     )
+
+
+def _liftnet_config(preset):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "liftnet.py"
+    spec = importlib.util.spec_from_file_location("cfg_liftnet_augment", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.get_config(preset)
+
+
+def test_augmentation_is_off_in_the_paper_presets_and_on_in_the_release():
+    for preset in (None, "paper", "mocap", "tiny"):
+        cfg = _liftnet_config(preset)
+        assert not augment.is_active(cfg.data.augment, cfg.data.proportions), preset
+        assert cfg.data.noise_2d.joint_profile == "uniform" and cfg.data.noise_2d.swap_prob == 0
+        assert cfg.data.coco_missing_prob == 0 and cfg.loss.bone_prior in ("h36m", "data")
+    release = _liftnet_config("release")
+    assert augment.is_active(release.data.augment, release.data.proportions)
+    assert release.loss.bone_prior == "range" and release.data.noise_2d.joint_profile == "detector"
+    settings = liftnet_task.settings_from_config(release)
+    assert settings.joint_noise is not None and settings.noise_2d[3] > 0
+
+
+def test_the_range_bone_prior_is_the_band_of_the_training_poses():
+    cfg = _liftnet_config("tiny")
+    cfg.loss.bone_prior = "range"
+    y3d = np.random.default_rng(0).normal(0, 300, (500, 17, 3)).astype(np.float32)
+    band = np.asarray(liftnet_task.LiftNetTask.bone_prior(cfg, {"y3d": y3d}))
+    assert band.shape == (2, 16) and (band[0] < band[1]).all()
+    r = np.asarray(losses.bone_ratios(jnp.asarray(y3d)))
+    inside = ((r >= band[0]) & (r <= band[1])).mean(axis=0)
+    np.testing.assert_allclose(inside, liftnet_task.BONE_RANGE_COVERAGE, atol=0.03)
