@@ -124,3 +124,43 @@ def test_3dhp_cameras_see_the_person_upright(bench, npz):
         np.stack([pelvis, pelvis + np.array([0.0, 0.0, 500.0])], 1), row["cam"]
     )[0]
     assert np.all(above[:, 1, 1] < above[:, 0, 1] - 50)
+
+
+# ----------------------------------------------------------------------------- bodies.py
+def test_bodies_benchmark_rows_ratios_and_body_lengths(npz, run, tmp_path, capsys):
+    """benchmarks/bodies.py (issue 24) from a fresh clone: every row finite, each body type
+    the poses with exactly its bone lengths, the `own` rows the reference of the ratios."""
+    bodies = _load(REPO / "benchmarks" / "bodies.py", "bench_bodies")
+    out = tmp_path / "bodies"
+    result = bodies.main(
+        [f"--workdir={run}", f"--data={npz}", "--split=val", "--unseen-split=train",
+         "--batch=64", f"--out={out}"]
+    )  # fmt: skip
+    stdout = capsys.readouterr().out
+    expected = [f"{b}_{c}" for b in bodies.BODIES for c in bodies.CAMERA_SETS]
+    expected += [*bodies.NOISE_ROWS, "unseen_rig", "unseen_any"]
+    assert list(result["rows"]) == expected
+    saved = json.loads((out / "bodies.json").read_text())
+    (label,) = saved["models"]
+    for name, r in saved["models"][label].items():
+        assert math.isfinite(r["pa_mpjpe"]) and math.isfinite(r["ratio"]), name
+    assert saved["models"][label]["own_rig"]["ratio"] == 1.0
+    assert saved["rows"]["noise5"]["floor_pa_mpjpe"] > 0
+    assert "| hips_wide_rig |" in stdout and (out / "bodies.png").stat().st_size > 0
+    # The body types: h36m's ratios, a stature of 1.5 m, wide hips 1.25x h36m's.
+    from epoch_jax import skeleton
+    from epoch_jax.data import augment
+
+    poses, _ = bodies.camera_bench.load_poses(str(npz), "val")
+    types = bodies.body_types(poses)
+    ratios = types["h36m"] / types["h36m"].mean(1, keepdims=True)
+    np.testing.assert_allclose(
+        ratios, np.broadcast_to(skeleton.BONE_RATIO_PRIOR, ratios.shape), atol=1e-5
+    )
+    np.testing.assert_allclose(bodies.stature_mm(types["adult_1.50m"]), 1500.0, rtol=1e-9)
+    hips = list(augment.BONE_GROUPS["hip_width"])
+    np.testing.assert_allclose(types["hips_wide"][:, hips], 1.25 * types["h36m"][:, hips])
+    rows = bodies.build_rows(poses, None)
+    got = augment.bone_lengths(rows["limbs_long_rig"]["y3d"])
+    want = types["limbs_long"][rows["limbs_long_rig"]["frame"]]
+    np.testing.assert_allclose(got, want, rtol=1e-4)
