@@ -157,3 +157,33 @@ def test_paper_departures_rows_are_config_fields():
     everything = module.ROWS["paper_faithful"][1]
     for _, overrides in module._SINGLE.values():
         assert set(overrides) <= set(everything)
+
+
+@pytest.mark.skipif(
+    not (BENCH.parent.parent / "shared/data/bvh/cmu_01_01.bvh").exists(), reason="needs ../shared"
+)
+def test_mocap_to_npz_keeps_the_evaluation_subjects_out_of_training(tmp_path, capsys):
+    """benchmarks/mocap_to_npz.py: BVH files -> one npz; CMU subjects 6, 11 and 131 land in
+    `heldout`, subject 7 in `val`, others in `train`; a base npz's sequences come first."""
+    import shutil
+
+    import numpy as np
+
+    from epoch_jax.data import mocap
+
+    module = _load("mocap_to_npz")
+    src = BENCH.parent.parent / "shared/data/bvh/cmu_01_01.bvh"
+    for name in ("06_02.bvh", "131_01.bvh", "07_09.bvh", "cmu_86_01.bvh"):
+        shutil.copy(src, tmp_path / name)
+    base = tmp_path / "base.npz"
+    mocap.save_npz(base, [np.zeros((3, 17, 3), np.float32)], seq_name=["b"], subject=["s"],
+                   split=["train"])  # fmt: skip
+    out = tmp_path / "more.npz"
+    summary = module.main([str(tmp_path), f"--base={base}", f"--out={out}"])
+    data = mocap.load_npz(out, None)
+    got = dict(zip(data.seq_name.tolist(), data.split.tolist(), strict=True))
+    assert got == {
+        "b": "train", "06_02_bvh": "heldout", "07_09_bvh": "val", "131_01_bvh": "heldout",
+        "cmu_86_01_bvh": "train",
+    }  # fmt: skip
+    assert summary["sequences"] == 5 and data.subject.tolist()[1] == "cmu06"
