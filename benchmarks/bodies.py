@@ -25,9 +25,13 @@ Body types (lengths per bone, left and right equal):
   0.039 of stature: Drillis & Contini's segment proportions, as in Winter, "Biomechanics and
   Motor Control of Human Movement", Fig. 4.1).
 
-With `--unseen-split=NAME` the sequences of that split of the same npz (motion a twin was not
-trained on; BENCHMARKS.md names them) are scored the same way on their own skeletons
-(`unseen_rig`, `unseen_any`).
+Unseen motion: `--make-holdout=OUT.npz` writes a copy of `--data` whose `UNSEEN_MOTION`
+sequences (sitting, bending and ground motion: CMU 01_08 "climb, sit, dangle legs, lower self
+to ground", 02_06 "bend over, scoop up", 02_10 "wash self"; 1,249 frames) have the split
+`unseen`, so a twin trained on it (`--config.data.path=OUT.npz
+--config.data.split.train=train`) never sees them; then `--data=OUT.npz
+--unseen-split=unseen` scores them the same way on their own skeletons (`unseen_rig`,
+`unseen_any`).
 
 Noise rows (the `own` rig pairs; the floor is the PA-MPJPE of the true depths on the noisy
 rays, what a lift that back-projects the 2D it is given cannot beat): `noise5`, `noise10`
@@ -56,7 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/cameras.p
 import cameras as camera_bench
 
 from epoch_jax import keypoints, skeleton
-from epoch_jax.data import augment, cameras, render
+from epoch_jax.data import augment, cameras, mocap, render
 
 ANKLE_HEIGHT_SHARE = 0.039  # of stature (Drillis & Contini; Winter, Fig. 4.1)
 _SPINE_TO_HEAD = (6, 7, 8, 9)  # bones pelvis -> spine -> thorax -> neck/nose -> head top
@@ -76,6 +80,7 @@ BODIES = (
 )  # fmt: skip
 CAMERA_SETS = ("rig", "any")
 NOISE_ROWS = {"noise5": (5.0, False), "noise10": (10.0, False), "detector5": (5.0, True)}
+UNSEEN_MOTION = ("cmu_01_08_iclone", "cmu_02_06_iclone", "cmu_02_10_iclone")
 TARGET_BODY = 1.05
 TARGET_NOISE5 = 1.25
 
@@ -104,6 +109,22 @@ def body_types(poses: np.ndarray) -> dict[str, np.ndarray]:
     for name, height in STATURES_MM.items():
         out[name] = h36m * (height / stature_mm(h36m))[:, None]
     return out
+
+
+def write_motion_holdout(src: str, dst: str, names=UNSEEN_MOTION) -> int:
+    """Copy the mocap npz `src` to `dst` with the sequences `names` in the split "unseen".
+    Returns their number of frames."""
+    mo = mocap.load_npz(src, None)
+    missing = set(names) - set(mo.seq_name.tolist())
+    if missing:
+        raise ValueError(f"--make-holdout: {src} has no sequence {sorted(missing)}")
+    seqs = [mo.poses[a : a + n] for a, n in zip(mo.seq_start, mo.seq_len, strict=True)]
+    split = ["unseen" if n in names else s for n, s in zip(mo.seq_name, mo.split, strict=True)]
+    mocap.save_npz(
+        dst, seqs, seq_name=list(mo.seq_name), subject=list(mo.subject), split=split,
+        fps=list(mo.fps),
+    )  # fmt: skip
+    return int(sum(n for name, n in zip(mo.seq_name, mo.seq_len, strict=True) if name in names))
 
 
 def _through(poses: np.ndarray, which: str, seed: int) -> dict:
@@ -216,7 +237,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-poses", type=int, default=0, help="evenly spaced subset (0: all)")
     ap.add_argument("--batch", type=int, default=512, help="poses per jitted lift")
     ap.add_argument("--out", default="", help="folder for bodies.json and bodies.png")
+    ap.add_argument("--make-holdout", default="", help="write the unseen-motion npz and exit")
     args = ap.parse_args(argv)
+    if args.make_holdout:
+        frames = write_motion_holdout(args.data, args.make_holdout)
+        print(json.dumps({"holdout": args.make_holdout, "unseen_frames": frames}))
+        return {"holdout": args.make_holdout, "unseen_frames": frames}
     if not args.workdir and not args.bundled:
         ap.error("expected at least one model: --workdir=RUN and/or --bundled")
     if args.batch < 1 or args.max_poses < 0:

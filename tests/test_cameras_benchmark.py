@@ -164,3 +164,14 @@ def test_bodies_benchmark_rows_ratios_and_body_lengths(npz, run, tmp_path, capsy
     got = augment.bone_lengths(rows["limbs_long_rig"]["y3d"])
     want = types["limbs_long"][rows["limbs_long_rig"]["frame"]]
     np.testing.assert_allclose(got, want, rtol=1e-4)
+
+
+def test_bodies_motion_holdout_moves_the_named_sequences_out_of_their_split(npz, tmp_path):
+    bodies = _load(REPO / "benchmarks" / "bodies.py", "bench_bodies_holdout")
+    dst = tmp_path / "holdout.npz"
+    assert bodies.write_motion_holdout(str(npz), str(dst), names=("b",)) == 10
+    data = mocap.load_npz(dst, None)
+    assert data.split.tolist() == ["val", "unseen", "train"]
+    np.testing.assert_array_equal(data.poses, mocap.load_npz(npz, None).poses)
+    with pytest.raises(ValueError, match="no sequence"):
+        bodies.write_motion_holdout(str(npz), str(dst), names=("zz",))
