@@ -231,19 +231,22 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         # missing COCO keypoints filled in), and 3D poses augmented before rendering: every
         # pose 8 times, each copy with its own body (proportions and stature), posture, joint
         # angles, mirror image and joint placement, then its own camera; the bone prior a
-        # band that admits the augmented population.
+        # band that admits the augmented population; L_limbs 10x the supplementary's weight,
+        # which keeps the more varied training from settling in a depth-flipped lift
+        # (BENCHMARKS.md, "A lifter for anyone").
         config.data.noise_2d.joint_profile = "detector"
-        config.data.noise_2d.swap_prob = 0.02
-        config.data.coco_missing_prob = 0.03
+        config.data.noise_2d.swap_prob = 0.01
+        config.data.coco_missing_prob = 0.02
         config.data.cameras_per_pose = 1
         config.data.augment.copies = 8
-        config.data.augment.posture_prob = 0.3
-        config.data.augment.angle_prob = 0.3
-        config.data.augment.angle_max_deg = 45.0
+        config.data.augment.posture_prob = 0.25
+        config.data.augment.angle_prob = 0.25
+        config.data.augment.angle_max_deg = 40.0
         config.data.augment.mirror_prob = 0.5
-        config.data.augment.placement = 1.0
+        config.data.augment.placement = 0.5
         config.data.proportions.spread = 1.5
         config.loss.bone_prior = "range"
+        config.loss.w_limbs = 1.0
         config.model.bone_length_mm = _CMU_BONE_MM
         config.flow.quick_steps = 3000
         config.train.steps = 8000
