@@ -57,6 +57,10 @@ LIMBS_FORMS = ("unit", "paper")  # `limbs_loss`: cosines + fold signs (default) 
 # one cached under `jax.enable_x64` (the float64 gradient checks) breaks later float32 gathers.
 _BONE_CHILDREN = np.asarray(skeleton.BONE_CHILDREN, np.int32)
 _BONE_PARENTS = np.asarray(skeleton.BONE_PARENTS, np.int32)
+# The six left/right bone pairs (bone b ends at joint b + 1): hips, thighs, shins, shoulders,
+# upper arms, forearms.
+_LEFT_BONES = np.asarray([j - 1 for j in skeleton.JOINTS_LEFT], np.int32)
+_RIGHT_BONES = np.asarray([j - 1 for j in skeleton.JOINTS_RIGHT], np.int32)
 _LIMBS = np.asarray(skeleton.LIMBS, np.int32)  # (L, 3) proximal, middle, distal joints
 
 
@@ -218,7 +222,8 @@ def bone_ratio_loss(y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR) -> jax
         - (16,) ratios: ElePose's sum_bones (r - prior)^2 (the Human3.6M prior by default);
         - (2, 16) a band (low, high) of plausible ratios: sum_bones of the squared distance
           of r outside [low, high], zero inside (`bone_ratio_band`: a population of people,
-          not one body);
+          not one body), plus sum_pairs (r_left - r_right)^2 over the six left/right bone
+          pairs (every person is symmetric);
         - None: the batch's own mean ratios (no gradient), which suits a dataset whose
           proportions differ from Human3.6M's.
     """
@@ -231,7 +236,11 @@ def bone_ratio_loss(y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR) -> jax
     if target.shape == (2, nb):
         below = jax.nn.relu(target[0] - r)
         above = jax.nn.relu(r - target[1])
-        return jnp.mean(jnp.sum(below**2 + above**2, axis=-1))
+        # People differ, but each is symmetric: a band per bone alone would let a lift
+        # trade a left bone's length against the right's (a depth error), so the left and
+        # right bones of each pair must also be equal.
+        asym = r[..., _LEFT_BONES] - r[..., _RIGHT_BONES]
+        return jnp.mean(jnp.sum(below**2 + above**2, axis=-1) + jnp.sum(asym**2, axis=-1))
     if target.shape != (nb,):
         raise ValueError(f"prior: expected shape ({nb},) or (2, {nb}), got {target.shape}")
     return jnp.mean(jnp.sum((r - target) ** 2, axis=-1))

@@ -163,8 +163,17 @@ def test_bad_augmentation_settings_name_their_field():
 
 
 # ----------------------------------------------------------------------------- bone prior
+def _symmetric(y):
+    """Poses (N, 17, 3) with every right limb the mirror image of the left (equal bones)."""
+    y = np.array(y)
+    for left, right in zip(skeleton.JOINTS_LEFT, skeleton.JOINTS_RIGHT, strict=True):
+        y[:, right] = y[:, left] * np.array([-1.0, 1.0, 1.0])
+    y[:, [0, 7, 8, 9, 10], 0] = 0.0
+    return jnp.asarray(y, jnp.float32)
+
+
 def test_band_bone_prior_is_zero_inside_and_quadratic_outside():
-    y = jnp.asarray(np.random.default_rng(0).normal(0, 300, (5, 17, 3)), jnp.float32)
+    y = _symmetric(np.random.default_rng(0).normal(0, 300, (5, 17, 3)))
     r = np.asarray(losses.bone_ratios(y))
     band = jnp.stack([jnp.asarray(r.min(0)), jnp.asarray(r.max(0))])
     assert float(losses.bone_ratio_loss(y, band)) == 0.0
@@ -174,6 +183,18 @@ def test_band_bone_prior_is_zero_inside_and_quadratic_outside():
     np.testing.assert_allclose(float(losses.bone_ratio_loss(y, lifted)), expected, rtol=1e-5)
     with pytest.raises(ValueError, match="prior"):
         losses.bone_ratio_loss(y, jnp.zeros((3, 16)))
+
+
+def test_band_bone_prior_asks_left_and_right_to_be_equal():
+    y = np.array(_symmetric(np.random.default_rng(2).normal(0, 300, (4, 17, 3))))
+    wide = jnp.stack([jnp.zeros(16), jnp.full(16, 10.0)])
+    assert float(losses.bone_ratio_loss(jnp.asarray(y), wide)) == pytest.approx(0.0, abs=1e-10)
+    y[:, 3] = y[:, 2] + 1.5 * (y[:, 3] - y[:, 2])  # the right shin 1.5x the left
+    r = np.asarray(losses.bone_ratios(jnp.asarray(y)))
+    expected = np.mean(np.sum((r[:, [3, 4, 5, 10, 11, 12]] - r[:, [0, 1, 2, 13, 14, 15]]) ** 2, -1))
+    np.testing.assert_allclose(
+        float(losses.bone_ratio_loss(jnp.asarray(y), wide)), expected, rtol=1e-5
+    )
 
 
 def test_band_of_a_population_covers_its_central_ratios():
