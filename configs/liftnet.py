@@ -25,6 +25,8 @@
 - "release": the model bundled in epoch_jax/pretrained/ (MODEL_CARD.md): the CMU dev mocap,
   every subject, through cameras as people have them, half through the COCO-detector route,
   detector-like 2D noise, 8,000 steps.
+- "anyone": issue 24's recipe for any person (3D augmentation of bodies, postures and joint
+  placement, detector-grade 2D, the band bone prior), not bundled: BENCHMARKS.md.
 - "pred": LiftNet on RegNet's estimates (the paper's "Pred" rows).
 - "tiny": a seconds-long smoke run (tests).
 
@@ -135,6 +137,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.loss.w_nf = 10.0  # the supplementary: 1, which does not train (see the docstring)
     # "h36m", "data", "range" or "batch" (training/liftnet_task.py)
     config.loss.bone_prior = "data"
+    config.loss.bone_symmetry = 1.0  # "range": weight of its left = right term (losses.py)
     config.loss.l2d_unit = "pose"  # "pose": in units of the 2D pose's size; "px": the paper's
     config.loss.limbs = "unit"  # "unit": cosines, per-limb fold sign; "paper": eq. 3 as written
 
@@ -217,23 +220,33 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         # through cameras as people have them (cameras.any_cameras, 8 per pose), half of the
         # 2D through the COCO-detector route and detector-like noise on every batch, so that
         # it lifts a phone's or a detector's 2D as well as a studio's. The stand-in prior
-        # sees the same views (the training 2D), in the viewing frame. (Before issue 24: 8
-        # cameras per pose, no 3D augmentation, isotropic noise, the "data" bone prior.)
+        # sees the same views (the training 2D), in the viewing frame.
         config.data.name = "mocap"
         config.data.path = "../shared/data/cmu_mocap17_dev.npz"
         config.data.rig = "any"
+        config.data.cameras_per_pose = 8
         config.data.coco_fraction = 0.5
         config.data.split = ml_collections.ConfigDict({"train": "all", "val": "val"})
         config.data.noise_2d.std = 0.08
         config.data.noise_2d.outlier_prob = 0.01
         config.data.noise_2d.outlier_std = 0.3
-        # For any person (issue 24): detector-grade 2D (per-joint noise, left-right swaps,
-        # missing COCO keypoints filled in), and 3D poses augmented before rendering: every
-        # pose 8 times, each copy with its own body (proportions and stature), posture, joint
-        # angles, mirror image and joint placement, then its own camera; the bone prior a
-        # band that admits the augmented population; L_limbs 10x the supplementary's weight,
-        # which keeps the more varied training from settling in a depth-flipped lift
-        # (BENCHMARKS.md, "A lifter for anyone").
+        config.model.bone_length_mm = _CMU_BONE_MM
+        config.flow.quick_steps = 3000
+        config.train.steps = 8000
+        config.train.eval_every = 2000
+        config.train.ckpt_every = 2000
+    elif arg == "anyone":
+        # Issue 24's recipe for any person, not yet bundled (BENCHMARKS.md, "A lifter for
+        # anyone": its twin narrows the body-type ratios but is worse on ordinary bodies in
+        # absolute terms at this budget): the release preset with detector-grade 2D
+        # (per-joint noise, left-right swaps, missing COCO keypoints filled in) and its 3D
+        # poses augmented before rendering (each pose 8 times, each copy with its own body,
+        # posture, joint angles, mirror image and joint placement, then its own camera); the
+        # band bone prior; L_limbs 10x the supplementary's weight, which kept it out of the
+        # depth-flipped lift the ablations settled in. These are the settings of the measured
+        # twin (`twin2`); the band's left-right term (bone_symmetry = 1) and placement 0.25
+        # started flipped in both runs tried.
+        config = get_config("release")
         config.data.noise_2d.joint_profile = "detector"
         config.data.noise_2d.swap_prob = 0.01
         config.data.coco_missing_prob = 0.02
@@ -243,15 +256,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.data.augment.angle_prob = 0.25
         config.data.augment.angle_max_deg = 40.0
         config.data.augment.mirror_prob = 0.5
-        config.data.augment.placement = 0.25
+        config.data.augment.placement = 0.5
         config.data.proportions.spread = 1.5
         config.loss.bone_prior = "range"
+        config.loss.bone_symmetry = 0.0
         config.loss.w_limbs = 1.0
-        config.model.bone_length_mm = _CMU_BONE_MM
-        config.flow.quick_steps = 3000
-        config.train.steps = 8000
-        config.train.eval_every = 2000
-        config.train.ckpt_every = 2000
     elif arg == "pred":
         # The paper's "Pred" setting: LiftNet on RegNet's 2D and cameras
         # (epoch_jax/regnet_inputs.py) from the RegNet run train.py writes by default; the
@@ -277,6 +286,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     elif arg not in (None, ""):
         raise ValueError(
             f"configs/liftnet.py: unknown preset {arg!r}; expected None, 'paper', 'mocap', "
-            "'release', 'pred' or 'tiny'"
+            "'release', 'anyone', 'pred' or 'tiny'"
         )
     return config

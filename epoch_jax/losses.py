@@ -213,7 +213,9 @@ def bone_ratios(y: jax.Array) -> jax.Array:
     return lengths / jnp.mean(lengths, axis=-1, keepdims=True)
 
 
-def bone_ratio_loss(y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR) -> jax.Array:
+def bone_ratio_loss(
+    y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR, symmetry: float = 1.0
+) -> jax.Array:
     """L_bone: mean over poses of a per-bone penalty on r = `bone_ratios(y)`.
 
     Args:
@@ -222,8 +224,8 @@ def bone_ratio_loss(y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR) -> jax
         - (16,) ratios: ElePose's sum_bones (r - prior)^2 (the Human3.6M prior by default);
         - (2, 16) a band (low, high) of plausible ratios: sum_bones of the squared distance
           of r outside [low, high], zero inside (`bone_ratio_band`: a population of people,
-          not one body), plus sum_pairs (r_left - r_right)^2 over the six left/right bone
-          pairs (every person is symmetric);
+          not one body), plus `symmetry` x sum_pairs (r_left - r_right)^2 over the six
+          left/right bone pairs (every person is symmetric);
         - None: the batch's own mean ratios (no gradient), which suits a dataset whose
           proportions differ from Human3.6M's.
     """
@@ -240,7 +242,8 @@ def bone_ratio_loss(y: jax.Array, prior: Any = skeleton.BONE_RATIO_PRIOR) -> jax
         # trade a left bone's length against the right's (a depth error), so the left and
         # right bones of each pair must also be equal.
         asym = r[..., _LEFT_BONES] - r[..., _RIGHT_BONES]
-        return jnp.mean(jnp.sum(below**2 + above**2, axis=-1) + jnp.sum(asym**2, axis=-1))
+        band = jnp.sum(below**2 + above**2, axis=-1)
+        return jnp.mean(band + symmetry * jnp.sum(asym**2, axis=-1))
     if target.shape != (nb,):
         raise ValueError(f"prior: expected shape ({nb},) or (2, {nb}), got {target.shape}")
     return jnp.mean(jnp.sum((r - target) ** 2, axis=-1))
@@ -327,6 +330,7 @@ def liftnet_loss(
     weights: Mapping[str, float] = DEFAULT_WEIGHTS,
     *,
     bone_prior: Any = skeleton.BONE_RATIO_PRIOR,
+    bone_symmetry: float = 1.0,
     y_gt: jax.Array | None = None,
     cam: Any = None,
     prior_frame: str = "image",
@@ -339,7 +343,8 @@ def liftnet_loss(
       out: `cycle.CycleOutputs`.
       flow_prior: the frozen flow (see `nf_loss`); None only when `weights["w_nf"] == 0`.
       weights: `w_2d, w_3d, w_nf, w_bone, w_limbs, w_def` (a config's `loss` block).
-      bone_prior: the target of `bone_ratio_loss` (None: the batch mean).
+      bone_prior: the target of `bone_ratio_loss` (None: the batch mean); bone_symmetry: its
+        left-right term's weight for a band prior.
       y_gt: (..., J, 3) ground truth: the supervised baseline, whose loss is
         `w_3d * supervised_loss(y_hat, y_gt)` alone; the unsupervised terms are still computed
         and returned as metrics (without gradient).
@@ -366,7 +371,7 @@ def liftnet_loss(
             if flow_prior is not None
             else jnp.zeros(())
         ),
-        "bone": bone_ratio_loss(out.y_hat, bone_prior),
+        "bone": bone_ratio_loss(out.y_hat, bone_prior, bone_symmetry),
         "limbs": limbs_loss(out.y_hat, limbs),
         "def": deformation_loss(out.y_hat, out.y_tilde, weights=vis),
     }

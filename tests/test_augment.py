@@ -265,17 +265,29 @@ def _liftnet_config(preset):
     return module.get_config(preset)
 
 
-def test_augmentation_is_off_in_the_paper_presets_and_on_in_the_release():
-    for preset in (None, "paper", "mocap", "tiny"):
+def test_augmentation_is_off_in_the_paper_presets_and_the_release_and_on_in_anyone():
+    for preset in (None, "paper", "mocap", "tiny", "release"):
         cfg = _liftnet_config(preset)
         assert not augment.is_active(cfg.data.augment, cfg.data.proportions), preset
         assert cfg.data.noise_2d.joint_profile == "uniform" and cfg.data.noise_2d.swap_prob == 0
         assert cfg.data.coco_missing_prob == 0 and cfg.loss.bone_prior in ("h36m", "data")
-    release = _liftnet_config("release")
-    assert augment.is_active(release.data.augment, release.data.proportions)
-    assert release.loss.bone_prior == "range" and release.data.noise_2d.joint_profile == "detector"
-    settings = liftnet_task.settings_from_config(release)
+    anyone = _liftnet_config("anyone")
+    assert augment.is_active(anyone.data.augment, anyone.data.proportions)
+    assert anyone.loss.bone_prior == "range" and anyone.data.noise_2d.joint_profile == "detector"
+    settings = liftnet_task.settings_from_config(anyone)
     assert settings.joint_noise is not None and settings.noise_2d[3] > 0
+    assert settings.bone_symmetry == 0.0
+    # The rest of "anyone" is the release preset.
+    release = _liftnet_config("release")
+    assert anyone.data.path == release.data.path and anyone.train.steps == release.train.steps
+
+
+def test_swaps_do_not_change_the_noise_of_runs_without_them():
+    x2d = jnp.asarray(np.random.default_rng(0).normal(0, 100, (64, 17, 2)) + 500.0, jnp.float32)
+    key = jax.random.key(3)
+    a = liftnet_task.augment_2d(key, x2d, (0.1, 0.05, 0.3, 0.0))
+    b = liftnet_task.augment_2d(key, x2d, (0.1, 0.05, 0.3, 1e-9))
+    np.testing.assert_array_equal(a, b)
 
 
 def test_the_range_bone_prior_is_the_band_of_the_training_poses():

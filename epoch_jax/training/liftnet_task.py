@@ -97,6 +97,7 @@ class Settings(NamedTuple):
     second_lift_root: str  # `cycle.SECOND_LIFT_ROOTS`
     l2d_unit: str  # `losses.L2D_UNITS`
     limbs: str  # `losses.LIMBS_FORMS`
+    bone_symmetry: float = 1.0  # the band bone prior's left-right term (`loss.bone_symmetry`)
     prior_frame: str = "image"  # the flow prior's coordinates (set from the prior itself)
 
 
@@ -151,6 +152,7 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
         config.model.second_lift_root,
         config.loss.l2d_unit,
         config.loss.limbs,
+        float(config.loss.bone_symmetry),
     )
 
 
@@ -183,7 +185,9 @@ def augment_2d(
       x2d: (B, J, 2) px. Returns: (B, J, 2) px.
     """
     std, p_out, out_std, p_swap = noise
-    k_std, k_gauss, k_pick, k_out, k_swap, k_limb = jax.random.split(key, 6)
+    k_std, k_gauss, k_pick, k_out = jax.random.split(key, 4)
+    # The swaps draw from a key of their own, so runs without them keep their noise.
+    k_swap, k_limb = jax.random.split(jax.random.fold_in(key, 7))
     scale = jax.lax.stop_gradient(normalization.pose_scale(x2d))[:, None, None]
     per_pose = std * jax.random.uniform(k_std, (x2d.shape[0], 1, 1))
     if joint_noise is not None:
@@ -251,6 +255,7 @@ def loss(model: liftnet.LiftNet, settings: Settings, params, extra: dict, batch:
         extra["flow_prior"],
         s.weights,
         bone_prior=extra["bone_prior"],
+        bone_symmetry=s.bone_symmetry,
         y_gt=batch["y3d"] if s.supervised else None,
         cam=batch["cam"],
         prior_frame=s.prior_frame,
