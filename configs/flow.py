@@ -13,6 +13,7 @@ import ml_collections
 
 from epoch_jax import flows
 from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 from epoch_jax.training import sharding
 
 
@@ -100,5 +101,5 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.ckpt_every = 10
         config.train.eval_batch_size = 256
     elif arg not in (None, ""):
-        raise ValueError(f"configs/flow.py: unknown preset {arg!r}; expected None or 'tiny'")
+        raise ConfigError(f"configs/flow.py: unknown preset {arg!r}; expected None or 'tiny'")
     return config

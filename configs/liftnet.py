@@ -43,6 +43,7 @@ import ml_collections
 
 from epoch_jax import cycle, flows, losses
 from epoch_jax.data import augment, cameras
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
 from epoch_jax.training import sharding
 
@@ -148,6 +149,14 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.flow.quick_hidden = flows.DEFAULT_HIDDEN
     config.flow.quick_batch_size = 256
     config.flow.quick_lr = 1e-3
+    # The stand-in's schedule and optimiser (as configs/flow.py's): warmup over the first 10%
+    # of its steps, cosine decay to 1% of quick_lr, AdamW weight decay, gradient clipping.
+    config.flow.quick_warmup_fraction = 0.1
+    config.flow.quick_end_lr_factor = 0.01
+    config.flow.quick_weight_decay = 1e-5
+    config.flow.quick_grad_clip = 10.0
+    config.flow.quick_init_batch = 4096  # poses for ActNorm's data-dependent init (at most)
+    config.flow.quick_eval_batch_size = 4096  # poses per jitted NLL for the prior's (low, span)
     config.flow.noise_std = 0.01  # as configs/flow.py
     config.flow.frame = "viewing"  # the stand-in's coordinates (configs/flow.py)
     # The stand-in's 2D poses: "random" renders a fixed rig's training split again through
@@ -272,7 +281,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.ckpt_every = 0  # the last step only
         config.train.eval_batch_size = 64
     elif arg not in (None, ""):
-        raise ValueError(
+        raise ConfigError(
             f"configs/liftnet.py: unknown preset {arg!r}; expected None, 'paper', 'mocap', "
             "'release', 'pred' or 'tiny'"
         )

@@ -24,6 +24,7 @@ import ml_collections
 
 from epoch_jax import rle
 from epoch_jax.data import images, synthetic_images
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet
 from epoch_jax.training import sharding
 
@@ -99,6 +100,14 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.flow.quick_hidden = 128
     config.flow.quick_batch_size = 256
     config.flow.quick_lr = 1e-3
+    # The stand-in's schedule and optimiser (as configs/flow.py's): warmup over the first 10%
+    # of its steps, cosine decay to 1% of quick_lr, AdamW weight decay, gradient clipping.
+    config.flow.quick_warmup_fraction = 0.1
+    config.flow.quick_end_lr_factor = 0.01
+    config.flow.quick_weight_decay = 1e-5
+    config.flow.quick_grad_clip = 10.0
+    config.flow.quick_init_batch = 4096  # poses for ActNorm's data-dependent init (at most)
+    config.flow.quick_eval_batch_size = 4096  # poses per jitted NLL for the prior's (low, span)
     config.flow.noise_std = 0.01  # as configs/flow.py
     config.flow.frame = "image"  # the stand-in scores the crops' 2D as they are
 
@@ -168,7 +177,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.eval_batch_size = 32
         config.regnet.num_predictions_png = 4
     elif arg not in (None, ""):
-        raise ValueError(
+        raise ConfigError(
             f"configs/regnet.py: unknown preset {arg!r}; expected None, 'paper' or 'tiny'"
         )
     return config

@@ -1,22 +1,23 @@
 """The error boundary and the quiet logging that every command shares.
 
-`train.py`, `evaluate.py`, `python -m epoch_jax.demo` and the benchmarks' command lines run
-their work through `run_cli`, which:
+Every command (`epoch-jax train|evaluate|demo|lift-video|export`, `python train.py`,
+`python evaluate.py`, the benchmarks' command lines) runs its work through `run_cli`, which
+maps an exception to an exit status by its type alone (`epoch_jax.errors`):
 
-- prints an error the user can fix (a missing, corrupt, truncated or foreign file, a bad flag
-  or config value, the workdir of another model: `classify`) as one short message, without a
-  traceback, and exits with `EXIT_USER` (2);
-- does the same for a runtime failure (a non-finite loss, a full disk) with `EXIT_RUNTIME` (1);
-- lets anything else (a bug) end in its traceback as usual;
-- shows the traceback of every error with `--verbosity=1` (absl's flag) or
-  `EPOCH_JAX_DEBUG=1`;
+- the user's error (`UserError` and its family: a bad flag or config value, a missing,
+  corrupt, truncated or foreign file, the workdir of another model): one short message, no
+  traceback, `EXIT_USER` (2);
+- a run's failure (`RunFailure`: a non-finite loss, a checkpoint that could not be written;
+  or a full disk): `PROG: failed: Type: message`, `EXIT_RUNTIME` (1);
+- anything else is a bug of ours: `PROG: internal error: Type: message (...)`, exit 1, with
+  how to get the traceback;
+- `--verbosity=1` (`-v 1`) or `EPOCH_JAX_DEBUG=1` prints the traceback of every error first;
 - drops the INFO lines of third-party libraries (`QuietThirdPartyInfo`: orbax's checkpoint
   manager chatter, JAX's "Unable to initialize backend 'tpu'" probe, matplotlib's font cache)
   and repeats of their warnings; epoch_jax's own log lines and every warning stay.
 
-Library code raises `UserError` (or the specific errors below) and never exits; only the
-entry points call `run_cli`. Exceptions of the training layer are recognised by their module
-(imported or not, this module imports nothing of epoch_jax), so the boundary adds no imports.
+Library code raises the `epoch_jax.errors` types and never exits; only the entry points call
+`run_cli`.
 """
 
 from __future__ import annotations
@@ -31,25 +32,22 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-EXIT_RUNTIME = 1  # the command ran and failed (non-finite loss, full disk)
-EXIT_USER = 2  # the input is wrong: fix it and rerun
+from absl import logging as absl_logging
+
+from epoch_jax import errors
+from epoch_jax.errors import EXIT_RUNTIME, EXIT_USER, UserError
+
+__all__ = ["EXIT_RUNTIME", "EXIT_USER", "UserError", "classify", "run_cli"]
+
 DEBUG_ENV = "EPOCH_JAX_DEBUG"
-FLAGS_HINT = "Pass --helpshort or --helpfull to see help on flags."
+FLAGS_HINT = "(--help lists the flags)"
+_DISK_FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 # Where third-party code lives: site-packages and the standard library.
 _LIBRARY_DIRS = tuple(
     {str(Path(p).resolve()) for k, p in sysconfig.get_paths().items() if k.endswith("lib")}
 )
-
-
-class UserError(Exception):
-    """A problem the user can fix (missing data or checkpoint, an unavailable option): its
-    message is printed without a traceback and the command exits with `exit_code`."""
-
-    def __init__(self, message: str, exit_code: int = EXIT_USER):
-        super().__init__(message)
-        self.exit_code = exit_code
 
 
 # ----------------------------------------------------------------------------- logging
@@ -93,9 +91,7 @@ def install_quiet_logging() -> QuietThirdPartyInfo | None:
     (idempotent); nothing in debug mode (`debug_requested`). Returns the filter."""
     if debug_requested():
         return None
-    handlers = list(logging.getLogger().handlers)
-    if "absl.logging" in sys.modules:
-        handlers.append(sys.modules["absl.logging"].get_absl_handler())
+    handlers = [*logging.getLogger().handlers, absl_logging.get_absl_handler()]
     quiet = next(
         (f for h in handlers for f in h.filters if isinstance(f, QuietThirdPartyInfo)), None
     )
@@ -106,16 +102,20 @@ def install_quiet_logging() -> QuietThirdPartyInfo | None:
     return quiet
 
 
+def setup_logging() -> None:
+    """epoch_jax's INFO lines on stderr (absl's handler, as an absl app has them), the
+    third-party ones quiet (`install_quiet_logging`)."""
+    absl_logging.set_verbosity(absl_logging.INFO)
+    absl_logging.set_stderrthreshold(absl_logging.INFO)
+    install_quiet_logging()
+
+
 # ----------------------------------------------------------------------------- errors
 def debug_requested(argv: Sequence[str] | None = None) -> bool:
-    """`EPOCH_JAX_DEBUG` set (not "" / "0"), or `--verbosity` / `-v` >= 1 (absl's flag, on
-    the command line or parsed)."""
+    """`EPOCH_JAX_DEBUG` set (not "" / "0"), or `--verbosity` / `-v` >= 1 on the command line
+    (`argv`, default `sys.argv[1:]`)."""
     if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
         return True
-    absl_flags = sys.modules.get("absl.flags")
-    if absl_flags is not None and absl_flags.FLAGS.is_parsed() and "verbosity" in absl_flags.FLAGS:
-        if absl_flags.FLAGS["verbosity"].value >= 1:
-            return True
     args = list(sys.argv[1:] if argv is None else argv)
     for i, arg in enumerate(args):
         name, eq, value = arg.partition("=")
@@ -129,71 +129,47 @@ def debug_requested(argv: Sequence[str] | None = None) -> bool:
     return False
 
 
-def _is(err: BaseException, module: str, *names: str) -> bool:
-    # Classes of modules this one does not import (a class of a module never imported
-    # cannot have been raised).
-    mod = sys.modules.get(module)
-    return mod is not None and isinstance(err, tuple(getattr(mod, n) for n in names))
+def classify(err: BaseException) -> int:
+    """The exit status of `err`, from its type alone (`epoch_jax.errors`).
 
-
-def _raised_by_us(err: BaseException) -> bool:
-    """The innermost frame of `err` is epoch_jax's or a script's (a check of ours), not a
-    library's (numpy, JAX: then a ValueError is a bug of ours)."""
-    tb = err.__traceback__
-    if tb is None:
-        return False
-    while tb.tb_next is not None:
-        tb = tb.tb_next
-    return not is_third_party(tb.tb_frame.f_code.co_filename)
-
-
-def classify(err: BaseException) -> int | None:
-    """The exit status of an error reported without a traceback, or None (a bug: traceback).
-
-    `EXIT_USER`: `UserError`, flag errors, `DatasetNotFoundError` / `DatasetFormatError`,
-    a missing file or directory, `CheckpointError` (nothing restorable, another model's
-    checkpoints), a `ValueError` raised by epoch_jax's own checks (a bad config value, the
-    workdir of another model). `EXIT_RUNTIME`: `NonFiniteLossError`, `CheckpointWriteError`,
-    a full disk. A `ValueError` from inside a library's Python code is a bug (traceback); one
-    from a C function (no frame of its own) counts as raised by its caller.
+    `EXIT_USER` only for the user's errors (`UserError` and its family: bad flags, configs,
+    inputs and files, missing datasets and checkpoints). `EXIT_RUNTIME` for a `RunFailure`
+    (a non-finite loss, a failed checkpoint write), a full disk, and anything else: a bug
+    (`is_bug`).
     """
-    if isinstance(err, UserError):
+    if isinstance(err, errors.RunFailure):
+        return EXIT_RUNTIME
+    if isinstance(err, errors.UserError):
         return err.exit_code
-    if _is(err, "absl.flags", "Error"):
-        return EXIT_USER
-    if _is(err, "epoch_jax.training.loop", "NonFiniteLossError"):
-        return EXIT_RUNTIME
-    if _is(err, "epoch_jax.run_files", "CheckpointWriteError"):
-        return EXIT_RUNTIME
-    if _is(err, "epoch_jax.run_files", "CheckpointError"):
-        return EXIT_USER
-    if isinstance(err, FileNotFoundError | NotADirectoryError | IsADirectoryError):
-        return EXIT_USER  # DatasetNotFoundError is a FileNotFoundError
-    if isinstance(err, PermissionError):
-        return EXIT_USER
-    if isinstance(err, OSError):
-        return EXIT_RUNTIME if err.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT) else None
-    if _is(err, "epoch_jax.fileio", "DatasetFormatError"):
-        return EXIT_USER
-    if isinstance(err, ValueError) and _raised_by_us(err):
-        return EXIT_USER
-    return None
+    return EXIT_RUNTIME
+
+
+def is_bug(err: BaseException) -> bool:
+    """Neither the user's error nor a run's failure: an error in epoch_jax itself."""
+    if isinstance(err, errors.UserError | errors.RunFailure):
+        return False
+    return not (isinstance(err, OSError) and err.errno in _DISK_FULL)
 
 
 def message(err: BaseException) -> str:
-    """The text printed for a classified error (its own message; a flag error adds help)."""
+    """The text printed for an error (its own message; a usage error adds how to get help)."""
     text = str(err).strip() or type(err).__name__
-    if _is(err, "absl.flags", "Error"):
-        text += "\n" + FLAGS_HINT
+    if isinstance(err, errors.UsageError):
+        text += " " + FLAGS_HINT
     return text
 
 
 def report(err: BaseException, prog: str, code: int, *, debug: bool = False) -> None:
-    """Write `err` to stderr as `PROG: error: message` (a user error) or `PROG: failed:
-    ErrorType: message` (a runtime failure), after its traceback if `debug`."""
+    """Write `err` to stderr as `PROG: error: message` (a user error), `PROG: failed:
+    ErrorType: message` (a runtime failure) or `PROG: internal error: ...` (a bug: how to
+    get the traceback), after its traceback if `debug`."""
     if debug:
         traceback.print_exception(type(err), err, err.__traceback__, file=sys.stderr)
-    if code == EXIT_USER:
+    first = (str(err).strip().splitlines() or [""])[0]
+    if is_bug(err):
+        hint = "" if debug else f" (a bug in epoch_jax; rerun with {DEBUG_ENV}=1 for the traceback)"
+        line = f"internal error: {type(err).__name__}: {first}{hint}"
+    elif code == EXIT_USER:
         line = f"error: {message(err)}"
     else:  # the type says what failed (NonFiniteLossError, CheckpointWriteError, OSError)
         line = f"failed: {type(err).__name__}: {message(err)}"
@@ -204,8 +180,8 @@ def report(err: BaseException, prog: str, code: int, *, debug: bool = False) -> 
 def run_cli(fn: Callable[..., Any], *args, prog: str | None = None, **kwargs) -> Any:
     """`fn(*args, **kwargs)` inside the boundary (module docstring); its result on success.
 
-    A classified error (`classify`) is reported (`report`) and becomes `SystemExit` with its
-    status; other exceptions propagate with their traceback. `SystemExit` passes through.
+    Every exception becomes one reported line (`report`) and `SystemExit` with its status
+    (`classify`); `SystemExit` and `KeyboardInterrupt` pass through.
     """
     prog = prog or os.path.basename(sys.argv[0]) or "epoch_jax"
     install_quiet_logging()
@@ -213,16 +189,8 @@ def run_cli(fn: Callable[..., Any], *args, prog: str | None = None, **kwargs) ->
         return fn(*args, **kwargs)
     except Exception as err:
         code = classify(err)
-        if code is None:
-            raise
         report(err, prog, code, debug=debug_requested())
         raise SystemExit(code) from None
-
-
-def parse_or_exit(parse: Callable[..., Any], argv: list[str], *args, prog: str) -> Any:
-    """A custom absl `flags_parser` inside the boundary: `parse(argv, *args)`; a flag error
-    exits with `EXIT_USER` (absl reports errors itself only for its default parser)."""
-    return run_cli(parse, argv, *args, prog=prog)
 
 
 def has_flag(argv: Sequence[str], name: str) -> bool:

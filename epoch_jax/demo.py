@@ -57,9 +57,11 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from epoch_jax import (
+    arguments,
     camera,
     cli,
     end_to_end,
+    errors,
     in_the_wild,
     inference,
     keypoints,
@@ -70,6 +72,7 @@ from epoch_jax import (
 from epoch_jax.camera import Camera
 from epoch_jax.data import images as image_data
 from epoch_jax.data.errors import DatasetFormatError
+from epoch_jax.errors import MissingFileError
 from epoch_jax.run_files import CheckpointError
 
 DEFAULT_REGNET_WORKDIR = end_to_end.DEFAULT_REGNET_WORKDIR
@@ -81,6 +84,7 @@ GLB_SUFFIX = "_epoch.glb"
 ONE_FRAME_FPS = 30.0
 JSON_SUFFIX = "_epoch.json"
 EXIT_USAGE = cli.EXIT_USER
+PROG = "python -m epoch_jax.demo"
 JSON_KEYS = (
     "image",
     "image_size",
@@ -119,11 +123,9 @@ _TRAIN_HINTS = {
 }
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (no usage block) and exit status `EXIT_USAGE`."""
-
-    def error(self, message: str):
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+def _user_error(message: str):
+    """The demo's errors of input (a missing image, a flag that does not apply): one line."""
+    raise errors.UserError(message)
 
 
 def parse_box(text: str) -> tuple[float, float, float, float]:
@@ -142,9 +144,9 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
     return values  # type: ignore[return-value]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="python -m epoch_jax.demo",
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    parser = arguments.Parser(
+        prog=prog,
         description="EPOCH on one image: writes DIR/<image>_epoch.png (2D reprojection, 3D "
         "front and side views) and DIR/<image>_epoch.json (pose, 2D, confidence, camera).",
     )
@@ -218,29 +220,34 @@ def _load(parser: argparse.ArgumentParser, model: str, workdir: str):
         return loader(workdir)
     except (FileNotFoundError, ValueError, CheckpointError) as err:
         hint = _TRAIN_HINTS[model].format(workdir=workdir)
-        parser.error(f"--{model}_workdir: {err}. Train one with `{hint}`")
+        _user_error(f"--{model}_workdir: {err}. Train one with `{hint}`")
 
 
-def main(argv: list[str] | None = None) -> dict:
-    """Run the demo (module docstring); `argv` without the program name (None: sys.argv)."""
-    parser = build_parser()
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+def main(argv: list[str] | None = None, prog: str = PROG) -> dict:
+    """Run the demo (module docstring) inside the error boundary; `argv` without the program
+    name (None: sys.argv)."""
+    return cli.run_cli(_run, sys.argv[1:] if argv is None else list(argv), prog, prog=prog)
+
+
+def _run(argv: list[str], prog: str) -> dict:
+    parser = build_parser(prog)
+    args = parser.parse_args(argv)
     if not Path(args.image).is_file():  # before OpenCV, which warns on stderr natively
-        parser.error(f"{args.image}: no such image file")
+        _user_error(f"{args.image}: no such image file")
     try:
         image = image_data.read_rgb(args.image)
     except (FileNotFoundError, DatasetFormatError) as err:  # missing, damaged, cut short
-        parser.error(str(err))
+        _user_error(str(err))
     if args.keypoints is not None:
         return _main_keypoints(parser, args, image)
     for name in _KEYPOINT_FLAGS:
         if getattr(args, name) is not None:
-            parser.error(f"--{name} needs --keypoints (RegNet estimates the person and camera)")
+            _user_error(f"--{name} needs --keypoints (RegNet estimates the person and camera)")
     height, width = image.shape[:2]
     box = np.asarray(args.box if args.box is not None else (0, 0, width, height), np.float32)
     right, bottom = box[0] + box[2], box[1] + box[3]
     if right <= 0 or bottom <= 0 or box[0] >= width or box[1] >= height:
-        parser.error(f"--box: {box.tolist()} does not overlap the image ({width} x {height} px)")
+        _user_error(f"--box: {box.tolist()} does not overlap the image ({width} x {height} px)")
     reg, reg_meta = _load(parser, "regnet", args.regnet_workdir)
     if args.liftnet_workdir is None and not Path(DEFAULT_LIFTNET_WORKDIR).is_dir():
         # No LiftNet run given or at the default place: the bundled model.
@@ -325,7 +332,7 @@ def _keypoint_file(image: Path, kp_path: Path) -> Path:
     for name in (f"{image.stem}_keypoints.json", f"{image.stem}.json"):
         if (kp_path / name).is_file():
             return kp_path / name
-    raise FileNotFoundError(
+    raise MissingFileError(
         f"{kp_path}: no {image.stem}_keypoints.json (OpenPose's file for {image.name}) in it"
     )
 
@@ -333,7 +340,7 @@ def _keypoint_file(image: Path, kp_path: Path) -> Path:
 def _main_keypoints(parser: argparse.ArgumentParser, args, image: np.ndarray) -> dict:
     """The keypoints mode (module docstring)."""
     if args.box is not None:
-        parser.error("--box is for the RegNet mode; with --keypoints choose with --person")
+        _user_error("--box is for the RegNet mode; with --keypoints choose with --person")
     height, width = image.shape[:2]
     image_path, kp_arg = Path(args.image), Path(args.keypoints)
     min_conf = keypoints.DEFAULT_MIN_CONF if args.min_conf is None else args.min_conf
@@ -360,7 +367,7 @@ def _main_keypoints(parser: argparse.ArgumentParser, args, image: np.ndarray) ->
         cam = in_the_wild.make_camera((width, height), args.fov, pitch, roll)
         params, meta = in_the_wild.load_lifter(args.liftnet_workdir, "--liftnet")
     except (cli.UserError, FileNotFoundError, DatasetFormatError) as err:
-        parser.error(str(err))
+        _user_error(str(err))
     world, cam_frame = in_the_wild.lift_batched(params, h36m.x2d, cam)
     vis = in_the_wild.visible(person, min_conf)
     lo, hi = person.kp[vis].min(axis=0), person.kp[vis].max(axis=0)
@@ -460,4 +467,4 @@ def plot_estimate(path, image, box, pose_world, cam: Camera, confidence=None, fi
 
 
 if __name__ == "__main__":
-    cli.run_cli(main, prog="python -m epoch_jax.demo")
+    main()

@@ -44,6 +44,7 @@ import numpy as np
 
 from epoch_jax import camera, imaging, inference
 from epoch_jax.camera import Camera
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet, resnet
 from epoch_jax.run_files import CHECKPOINT_DIR, restore_run
 
@@ -137,7 +138,7 @@ def _run_settings(config: ml_collections.ConfigDict) -> tuple[dict, dict]:
         model_config = {k: enc[k] for k in MODEL_FIELDS}
         run = regnet.run_settings(config)
     except (AttributeError, KeyError, TypeError) as err:
-        raise ValueError(f"run config: not a RegNet config (missing {err})") from None
+        raise ConfigError(f"run config: not a RegNet config (missing {err})") from None
     settings = {k: run[k] for k in SETTINGS_FIELDS}
     return model_config, settings
 
@@ -168,7 +169,7 @@ def load_regnet(workdir: str | os.PathLike, step: int | None = None):
     try:
         net, batch_stats = state["params"]["net"], state["batch_stats"]
     except (KeyError, TypeError):
-        raise ValueError(
+        raise ConfigError(
             f"{workdir / CHECKPOINT_DIR}: the checkpoints do not hold a RegNet train state "
             "(params with 'net', batch_stats)"
         ) from None
@@ -195,7 +196,7 @@ def _check_params(params: RegNetParams, workdir: Path) -> None:
     want = jax.tree.map(lambda a: a.shape, dict(expected))
     got = jax.tree.map(lambda a: a.shape, params.variables)
     if got != want:
-        raise ValueError(
+        raise ConfigError(
             f"{workdir}: the checkpoint's RegNet parameters do not match its config.json "
             f"(encoder {params.model_config})"
         )

@@ -11,7 +11,6 @@ hand from the run's evaluation (see its header).
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import tempfile
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from epoch_jax import cli, flows, inference, pretrained, run_files
+from epoch_jax import arguments, cli, flows, inference, pretrained, run_files
 
 
 def _git_commit() -> str:
@@ -69,8 +68,17 @@ def export(workdir: Path, out: Path, command: str = "") -> dict:
         )
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m epoch_jax.export_pretrained", description=__doc__)
+PROG = "python -m epoch_jax.export_pretrained"
+
+
+def main(argv: list[str] | None = None, prog: str = PROG) -> dict:
+    """Export (module docstring) inside the error boundary; `argv` without the program name."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return cli.run_cli(_run, argv, prog, prog=prog)
+
+
+def _run(argv: list[str], prog: str) -> dict:
+    ap = arguments.Parser(prog=prog, description=__doc__)
     ap.add_argument("workdir", type=Path, help="a LiftNet run (train.py --model=liftnet)")
     ap.add_argument("--out", type=Path, default=pretrained.BUNDLE_DIR, help="bundle folder")
     ap.add_argument("--command", default="", help="the training command, for the manifest")
@@ -82,4 +90,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    cli.run_cli(main, sys.argv[1:], prog="python -m epoch_jax.export_pretrained")
+    main()

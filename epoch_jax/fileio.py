@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from epoch_jax import errors
+
 # What to do about a damaged file, appended to the read errors.
 DAMAGED_HINT = (
     "the file is damaged or incomplete (cut short while written, copied or downloaded?): "
@@ -37,7 +39,7 @@ DAMAGED_HINT = (
 )
 
 
-class DatasetFormatError(ValueError):
+class DatasetFormatError(errors.UserError, ValueError):
     """A dataset (or run) file whose content is not what the loader expects.
 
     Args:

@@ -65,6 +65,7 @@ import numpy as np
 import scipy.linalg
 
 from epoch_jax import fileio, normalization, padded_batches, skeleton
+from epoch_jax.errors import MissingFileError
 
 Params = dict[str, Any]
 
@@ -606,7 +607,7 @@ def load_prior(path: str | os.PathLike) -> dict[str, Any]:
     """Read a prior written by `save_prior`: ``{"params", "low", "span", "config", "frame"}``."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no flow prior file")
+        raise MissingFileError(f"{path}: no flow prior file")
     # Every array read and CRC-checked: a damaged file is a DatasetFormatError (a ValueError).
     data = fileio.read_npz(path)
     if "meta" not in data:
@@ -665,7 +666,7 @@ def load_prior_from_workdir(workdir: str | os.PathLike) -> dict[str, Any]:
     """The prior of a flow training run (``<workdir>/flow_prior.npz``, `PRIOR_FILENAME`)."""
     path = Path(workdir) / PRIOR_FILENAME
     if not path.is_file():
-        raise FileNotFoundError(
+        raise MissingFileError(
             f"{path}: no flow prior in this workdir; train one with "
             f"`python train.py --model=flow --workdir={workdir}`"
         )

@@ -34,6 +34,7 @@ from epoch_jax.camera import Camera
 from epoch_jax.cli import UserError
 from epoch_jax.data import keypoint_files
 from epoch_jax.data.keypoint_files import Person
+from epoch_jax.errors import ConfigError, MissingFileError
 from epoch_jax.run_files import CheckpointError
 
 # Poses per compiled batch: the conversion and the lift are padded to it (one compile each).
@@ -51,10 +52,10 @@ def read_keypoints(path: str | os.PathLike) -> tuple[str, dict | list]:
     """
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such keypoints file or folder")
+        raise MissingFileError(f"{path}: no such keypoints file or folder")
     if path.is_dir():
         if not any(path.glob("*.json")):
-            raise FileNotFoundError(f"{path}: no OpenPose *.json frame files in this folder")
+            raise MissingFileError(f"{path}: no OpenPose *.json frame files in this folder")
         return "openpose", keypoint_files.read_openpose_json(path)
     with open(path, "rb") as f:
         head = f.read(4096).lstrip()
@@ -82,7 +83,7 @@ def parse_person(text: str) -> str | int:
         return text
     if text.isdigit():
         return int(text)
-    raise ValueError(f"--person: expected largest, score or an index 0, 1, ..., got {text!r}")
+    raise ConfigError(f"--person: expected largest, score or an index 0, 1, ..., got {text!r}")
 
 
 def visible(person: Person, min_conf: float) -> np.ndarray:

@@ -23,6 +23,7 @@ import numpy as np
 
 from epoch_jax import camera, pretrained
 from epoch_jax.camera import Camera
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
 from epoch_jax.run_files import restore_run
 
@@ -133,7 +134,7 @@ def model_config_from_run(config: dict) -> dict:
         kwargs = {k: legacy[k] if k in legacy else model[k] for k in MODEL_FIELDS}
         kwargs["camera_model"] = config["camera_model"]
     except (KeyError, TypeError) as err:
-        raise ValueError(f"run config: not a LiftNet config (missing {err})") from None
+        raise ConfigError(f"run config: not a LiftNet config (missing {err})") from None
     kwargs["camera_input"], kwargs["scale"] = str(kwargs["camera_input"]), str(kwargs["scale"])
     kwargs["dim_l"], kwargs["num_blocks"] = int(kwargs["dim_l"]), int(kwargs["num_blocks"])
     for k in ("negative_slope", "bone_length_mm", "scale_correction", "max_depth_offset"):
@@ -160,7 +161,7 @@ def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = No
     """
     if workdir is None:
         if step is not None:
-            raise ValueError("step: the bundled model has one set of weights (pass workdir)")
+            raise ConfigError("step: the bundled model has one set of weights (pass workdir)")
         return _bundled()
     workdir = Path(workdir)
     # Target-less (the optimizer and the flow prior, whose structure depends on the run, are
@@ -207,7 +208,7 @@ def _check_params(params: LiftNetParams, workdir: Path) -> None:
     got = jax.tree.map(lambda a: a.shape, params.variables)
     want = jax.tree.map(lambda a: a.shape, expected)
     if got != want:
-        raise ValueError(
+        raise ConfigError(
             f"{workdir}: the checkpoint's LiftNet parameters do not match its config.json "
             f"(model {params.model_config})"
         )

@@ -75,10 +75,20 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from epoch_jax import cli, in_the_wild, keypoints, motion_files, skeleton, tracking
+from epoch_jax import (
+    arguments,
+    cli,
+    errors,
+    in_the_wild,
+    keypoints,
+    motion_files,
+    skeleton,
+    tracking,
+)
 from epoch_jax.camera import Camera
 from epoch_jax.data import keypoint_files
 from epoch_jax.data.errors import DatasetFormatError
+from epoch_jax.errors import MissingFileError
 
 PROG = "python -m epoch_jax.lift_video"
 DEFAULT_FPS = 30.0
@@ -89,13 +99,6 @@ FOURCC = "mp4v"
 _LEFT, _RIGHT, _CENTER = (180, 119, 31), (40, 39, 214), (70, 70, 70)
 _FILLED = (14, 127, 255)
 _CANVAS = 235  # the background grey of the 3D panels and the video-less canvas
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (no usage block) and exit status `cli.EXIT_USER`."""
-
-    def error(self, message: str):
-        self.exit(cli.EXIT_USER, f"{self.prog}: error: {message}\n")
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -128,9 +131,9 @@ def _person(text: str) -> str | int:
         raise argparse.ArgumentTypeError(f"{err} (or all)") from None
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog=PROG,
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    parser = arguments.Parser(
+        prog=prog,
         description="Lift a video's 2D keypoints (OpenPose folder or COCO results JSON) to "
         "3D: DIR/poses.npz, DIR/poses.json and DIR/skeleton.mp4.",
     )
@@ -204,7 +207,7 @@ class VideoInfo:
 
     def __init__(self, path: Path):
         if not path.is_file():  # before OpenCV, which warns on stderr natively
-            raise FileNotFoundError(f"{path}: no such video file")
+            raise MissingFileError(f"{path}: no such video file")
         self.path = path
         with _native_stderr_silenced():  # FFmpeg logs its own line for a damaged file
             cap = cv2.VideoCapture(str(path))
@@ -382,9 +385,7 @@ def render(path: Path, result: dict, cam: Camera, video: VideoInfo | None, fps: 
     out_w, out_h = out_w + out_w % 2, out_h + out_h % 2
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*FOURCC), fps, (out_w, out_h))
     if not writer.isOpened():
-        raise cli.UserError(
-            f"{path}: OpenCV cannot write an {FOURCC} video here", exit_code=cli.EXIT_RUNTIME
-        )
+        raise errors.RunFailure(f"{path}: OpenCV cannot write an {FOURCC} video here")
     right, forward = view_axes(cam)
     thick = max(1, round(H / 240))
     frames = video.frames() if video is not None else None
@@ -558,11 +559,12 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
     return {"num_frames": T, "num_valid": int(valid.sum()), "outputs": outputs}
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None, prog: str = PROG) -> dict:
     """Run (module docstring); `argv` without the program name (None: sys.argv). Errors the
     user can fix exit with status 2 and one line on stderr."""
-    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    return cli.run_cli(run, args, prog=PROG)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = cli.run_cli(build_parser(prog).parse_args, argv, prog=prog)
+    return cli.run_cli(run, args, prog=prog)
 
 
 if __name__ == "__main__":

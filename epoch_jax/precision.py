@@ -14,6 +14,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from epoch_jax.errors import ConfigError
+
 CONFIG_DTYPES = ("auto", "float32", "bfloat16")
 PARAM_DTYPE = jnp.float32  # master parameters are always fp32 (no loss scaling needed for bf16)
 
@@ -34,7 +36,7 @@ def compute_dtype(config_dtype: str, *, backend: str | None = None) -> jnp.dtype
       `param_dtype=`, which stays `PARAM_DTYPE`).
     """
     if config_dtype not in CONFIG_DTYPES:
-        raise ValueError(f"config.dtype must be one of {CONFIG_DTYPES}, received {config_dtype!r}")
+        raise ConfigError(f"config.dtype must be one of {CONFIG_DTYPES}, received {config_dtype!r}")
     if config_dtype == "auto":
         backend = jax.default_backend() if backend is None else backend
         return jnp.dtype(jnp.bfloat16 if backend in _BF16_BACKENDS else jnp.float32)

@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from epoch_jax import camera, end_to_end, padded_batches, run_files
 from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 
 INPUTS = ("gt", "regnet")  # config.data.input
 DEFAULT_BATCH_SIZE = 64
@@ -69,7 +70,7 @@ def lifting_splits(
       FileNotFoundError: no run config or no checkpoint there.
     """
     if not str(regnet_workdir):
-        raise ValueError(
+        raise ConfigError(
             "config.data.regnet_workdir: input 'regnet' needs a RegNet run (python train.py "
             "--model=regnet --workdir=DIR, then --config.data.regnet_workdir=DIR)"
         )

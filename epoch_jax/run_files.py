@@ -44,7 +44,8 @@ import orbax.checkpoint as ocp
 from absl import logging
 from jax.experimental import multihost_utils
 
-from epoch_jax import fileio
+from epoch_jax import errors, fileio
+from epoch_jax.errors import ConfigError, MissingFileError
 
 CONFIG_FILE = "config.json"  # WORKDIR/config.json
 CHECKPOINT_DIR = "checkpoints"  # WORKDIR/checkpoints
@@ -55,11 +56,11 @@ class CorruptCheckpointWarning(UserWarning):
     """A checkpoint could not be restored and an older one was used instead."""
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(errors.UserError, RuntimeError):
     """No checkpoint in the directory could be restored."""
 
 
-class CheckpointWriteError(CheckpointError):
+class CheckpointWriteError(errors.RunFailure, CheckpointError):
     """Writing a checkpoint failed (e.g. no space left); earlier checkpoints are intact."""
 
 
@@ -206,12 +207,12 @@ class Checkpointer:
         steps = self.all_steps()
         if step is not None:
             if step not in steps:
-                raise FileNotFoundError(
+                raise MissingFileError(
                     f"no checkpoint for step {step} in {self.directory} (it holds {steps})"
                 )
             return load(step)
         if not steps:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+            raise MissingFileError(f"no checkpoint in {self.directory}")
         failures: list[tuple[int, Exception]] = []
         for candidate in reversed(steps):
             try:
@@ -360,7 +361,7 @@ def write_run_config(workdir: str | os.PathLike, model: str, config, *, write: b
     old = read_run_config(workdir)
     if old is not None:
         if old.get("model") != model:
-            raise ValueError(
+            raise ConfigError(
                 f"{workdir} holds a run of model {old.get('model')!r} ({workdir / CONFIG_FILE}), "
                 f"not {model!r}: refusing to resume it. Pass another --workdir (or delete that "
                 "directory to start over)."
@@ -419,12 +420,12 @@ def restore_run(
     workdir = Path(workdir)
     run = read_run_config(workdir)
     if run is None:
-        raise FileNotFoundError(f"{workdir / CONFIG_FILE}: no run config in this workdir")
+        raise MissingFileError(f"{workdir / CONFIG_FILE}: no run config in this workdir")
     if run.get("model") != model:
-        raise ValueError(f"{workdir} holds a run of model {run.get('model')!r}, not {model!r}")
+        raise ConfigError(f"{workdir} holds a run of model {run.get('model')!r}, not {model!r}")
     ckpt_dir = (workdir / CHECKPOINT_DIR).resolve()
     if not ckpt_dir.is_dir():  # Checkpointer would create it
-        raise FileNotFoundError(f"{ckpt_dir}: no checkpoints in this workdir")
+        raise MissingFileError(f"{ckpt_dir}: no checkpoints in this workdir")
     with Checkpointer(ckpt_dir, async_save=False) as ckpt:
         restored = ckpt.restore_untyped(step, move_aside=False)  # the run owns the directory
     saved = restored.metadata.get("model", model)

@@ -1,6 +1,7 @@
 """`epoch_jax.cli`, the error boundary of every command: which errors are the user's (exit 2,
-one message), which are runtime failures (exit 1), which are bugs (a traceback); the debug
-switch; the quiet logging. Then the bad inputs through the real command lines (a few
+one message: only the `epoch_jax.errors.UserError` family), which are runtime failures (exit 1,
+one message), which are bugs (exit 1, "internal error" and how to get the traceback); the
+debug switch; the quiet logging. Then the bad inputs through the real command lines (a few
 subprocesses: each costs a JAX import)."""
 
 import errno
@@ -13,9 +14,8 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from absl import flags
 
-from epoch_jax import cli, evaluation, flows, run_files
+from epoch_jax import cli, errors, evaluation, flows, run_files
 from epoch_jax.data import mocap
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 from epoch_jax.training import loop
@@ -37,28 +37,34 @@ def _caught(fn, *args) -> BaseException:
 
 # ----------------------------------------------------------------------------- classify
 CASES = [
-    ("UserError", lambda: _raise(cli.UserError("no checkpoint")), cli.EXIT_USER),
-    ("UserError exit 1", lambda: _raise(cli.UserError("x", exit_code=1)), 1),
-    ("flag error", lambda: _raise(flags.Error("--model is required")), cli.EXIT_USER),
-    ("dataset format", lambda: _raise(DatasetFormatError("a.npz", "poses", "bad")), 2),
-    ("dataset missing", lambda: _raise(DatasetNotFoundError("x", "/none", "a", "b")), 2),
-    ("missing file", lambda: open("/nonexistent/file.txt"), cli.EXIT_USER),
-    ("no restorable checkpoint", lambda: _raise(run_files.CheckpointError("none")), 2),
-    ("disk full", lambda: _raise(run_files.CheckpointWriteError("EFBIG")), cli.EXIT_RUNTIME),
-    ("non-finite loss", lambda: _raise(loop.NonFiniteLossError("loss=nan")), cli.EXIT_RUNTIME),
-    ("ENOSPC", lambda: _raise(OSError(errno.ENOSPC, "No space left")), cli.EXIT_RUNTIME),
-    # A ValueError of epoch_jax's own checks (a bad config value) vs one from inside numpy (a
-    # bug of ours: traceback).
-    ("our ValueError", lambda: evaluation.get_protocol("h37m"), cli.EXIT_USER),
-    ("numpy's ValueError", lambda: np.linalg.inv(np.ones((2, 3))), None),
-    ("KeyError", lambda: {}["x"], None),
-    ("TypeError", lambda: len(3), None),
+    # (name, raise it, exit status, a bug?)
+    ("UserError", lambda: _raise(cli.UserError("no checkpoint")), cli.EXIT_USER, False),
+    ("UserError exit 1", lambda: _raise(cli.UserError("x", exit_code=1)), 1, False),
+    ("usage error", lambda: _raise(errors.UsageError("--model is required")), 2, False),
+    ("config error", lambda: _raise(errors.ConfigError("config.x: bad")), 2, False),
+    ("input error", lambda: _raise(errors.InputError("x2d: bad shape")), 2, False),
+    ("dataset format", lambda: _raise(DatasetFormatError("a.npz", "poses", "bad")), 2, False),
+    ("dataset missing", lambda: _raise(DatasetNotFoundError("x", "/none", "a", "b")), 2, False),
+    ("no restorable checkpoint", lambda: _raise(run_files.CheckpointError("none")), 2, False),
+    ("disk full", lambda: _raise(run_files.CheckpointWriteError("EFBIG")), 1, False),
+    ("non-finite loss", lambda: _raise(loop.NonFiniteLossError("loss=nan")), 1, False),
+    ("ENOSPC", lambda: _raise(OSError(errno.ENOSPC, "No space left")), 1, False),
+    # A config check of ours is typed as the user's ...
+    ("our config check", lambda: evaluation.get_protocol("h37m"), cli.EXIT_USER, False),
+    # ... an untyped error is a bug wherever it was raised: ours, numpy's or the stdlib's.
+    ("our untyped ValueError", lambda: _raise(ValueError("x must be 3")), 1, True),
+    ("a missing file nobody checked", lambda: open("/nonexistent/file.txt"), 1, True),
+    ("numpy's ValueError", lambda: np.linalg.inv(np.ones((2, 3))), 1, True),
+    ("KeyError", lambda: {}["x"], 1, True),
+    ("TypeError", lambda: len(3), 1, True),
 ]
 
 
-@pytest.mark.parametrize(("fn", "code"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
-def test_classify(fn, code):
-    assert cli.classify(_caught(fn)) == code
+@pytest.mark.parametrize(("fn", "code", "bug"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_classify(fn, code, bug):
+    err = _caught(fn)
+    assert cli.classify(err) == code
+    assert cli.is_bug(err) == bug
 
 
 def test_run_cli_prints_one_message_and_exits_2(capsys):
@@ -70,14 +76,33 @@ def test_run_cli_prints_one_message_and_exits_2(capsys):
     assert "Traceback" not in err
 
 
-def test_runtime_failures_exit_1_and_bugs_keep_their_traceback(capsys):
+def test_runtime_failures_exit_1_with_one_message(capsys):
     with pytest.raises(SystemExit) as info:
         cli.run_cli(_raise, loop.NonFiniteLossError("loss=nan at step 2"), prog="train.py")
     assert info.value.code == cli.EXIT_RUNTIME
     assert capsys.readouterr().err == "train.py: failed: NonFiniteLossError: loss=nan at step 2\n"
-    with pytest.raises(KeyError):  # not classified: propagates (its traceback is printed)
-        cli.run_cli(lambda: {}["x"], prog="train.py")
     assert cli.run_cli(lambda a, b=0: a + b, 1, b=2) == 3
+
+
+def test_a_bug_exits_1_as_an_internal_error(monkeypatch, capsys):
+    monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
+    with pytest.raises(SystemExit) as info:
+        cli.run_cli(lambda: {}["x"], prog="train.py")
+    assert info.value.code == 1
+    assert capsys.readouterr().err == (
+        "train.py: internal error: KeyError: 'x' (a bug in epoch_jax; rerun with "
+        "EPOCH_JAX_DEBUG=1 for the traceback)\n"
+    )
+    # A ValueError of our own that is not typed as the user's is a bug too.
+    with pytest.raises(SystemExit) as info:
+        cli.run_cli(_raise, ValueError("x2d: expected (..., 17, 2)"), prog="train.py")
+    assert info.value.code == 1
+    assert "internal error: ValueError: x2d" in capsys.readouterr().err
+    monkeypatch.setenv(cli.DEBUG_ENV, "1")  # the traceback, then the same line
+    with pytest.raises(SystemExit):
+        cli.run_cli(lambda: {}["x"], prog="train.py")
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback") and err.endswith("train.py: internal error: KeyError: 'x'\n")
 
 
 def test_debug_shows_the_traceback(monkeypatch, capsys):

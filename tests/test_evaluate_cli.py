@@ -1,11 +1,10 @@
 """`python evaluate.py`: one end-to-end run on a fixture dataset, and the bad-input paths.
 
 The end-to-end run is one subprocess (the real command line, `--model=oracle`, which returns
-the ground truth). The error paths call the script's functions in this process with a fresh
-`FlagValues`, so they need no subprocess and no compilation.
+the ground truth). The error paths call the command's functions (`epoch_jax.commands.evaluate`)
+in this process, so they need no subprocess and no compilation.
 """
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -14,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from absl import flags
 
 from epoch_jax.cli import UserError
+from epoch_jax.commands import evaluate
+from epoch_jax.errors import ConfigError, UsageError
 from epoch_jax.evaluation import command
 
 REPO = Path(__file__).resolve().parents[1]
@@ -26,17 +26,12 @@ DEV_NPZ = REPO.parent / "shared" / "data" / "cmu_mocap17_dev.npz"
 
 @pytest.fixture(scope="module")
 def cli():
-    """evaluate.py imported as a module (its flags are defined only by `parse_flags`)."""
-    spec = importlib.util.spec_from_file_location("evaluate_cli", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their module by name
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+    """The command behind evaluate.py."""
+    return evaluate
 
 
 def _args(cli, *argv):
-    return cli.parse_flags(["evaluate.py", *argv], flags.FlagValues())
+    return cli.parse_args(list(argv))
 
 
 def test_end_to_end_oracle_on_the_h36m_fixture(tmp_path):
@@ -93,7 +88,7 @@ def test_missing_dataset_is_one_clear_message(cli, tmp_path, capsys):
         f"--config.data.path={tmp_path / 'nowhere'}",
     )  # fmt: skip
     with pytest.raises(SystemExit) as exit_info:
-        cli.main(args)
+        cli.run(args, prog="evaluate.py")
     assert exit_info.value.code == 2  # a user error (epoch_jax.cli.EXIT_USER)
     err = capsys.readouterr().err
     assert "Traceback" not in err
@@ -163,13 +158,13 @@ def test_flags_are_checked(cli, tmp_path):
     assert bundled.workdir is None and bundled.out_dir() == Path("eval")
     assert _args(cli, "--dataset=h36m", "--out=/o").out_dir() == Path("/o")
     assert _args(cli, "--dataset=h36m", f"--workdir={tmp_path}").out_dir() == tmp_path / "eval"
-    with pytest.raises(flags.Error, match="--workdir is required"):
+    with pytest.raises(UsageError, match="--workdir is required"):
         _args(cli, "--dataset=h36m", "--model=epoch")
-    with pytest.raises(flags.Error, match="--dataset is required"):
+    with pytest.raises(UsageError, match="--dataset is required"):
         _args(cli, f"--workdir={tmp_path}")
-    with pytest.raises(flags.Error, match="config"):
+    with pytest.raises(ConfigError, match="config"):
         _args(cli, "--dataset=h36m", f"--workdir={tmp_path}", "--config.data.pth=x")
-    with pytest.raises(flags.IllegalFlagValueError):
+    with pytest.raises(UsageError, match="invalid choice: 'h37m'"):
         _args(cli, "--dataset=h37m", f"--workdir={tmp_path}")
 
 

@@ -3,6 +3,7 @@
 import functools
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import chex
@@ -264,3 +265,39 @@ def test_augment_2d_is_detector_like_noise_in_units_of_the_pose_size():
     out = np.asarray(liftnet_task.augment_2d(key, x2d, (0.0, 0.05, 1.0, 0.0)))
     moved = np.any(out != np.asarray(x2d), axis=-1)
     np.testing.assert_allclose(moved.mean(), 0.05, atol=0.01)  # outlier joints
+
+
+def test_a_run_owns_its_prior_and_a_resume_fits_none(run, monkeypatch, tmp_path):
+    """The stand-in prior is fitted once into WORKDIR/flow_prior/ (a flow run's files, its
+    settings in their config.json); config.json names it; resuming reads it and fits nothing."""
+    from epoch_jax import flows, run_files
+    from epoch_jax.errors import ConfigError
+    from epoch_jax.training import flow_task
+
+    task, config, state, workdir, _ = run
+    standin = workdir / flow_task.STANDIN_DIR
+    assert run_files.read_run_config(standin)["model"] == "flow"
+    saved = run_files.read_run_config(workdir)["config"]
+    assert saved["flow"]["workdir"] == str(standin.resolve())
+    prior = flows.load_prior_from_workdir(standin)
+    np.testing.assert_array_equal(
+        jax.tree.leaves(prior["params"])[0],
+        jax.tree.leaves(state.extra["flow_prior"]["params"])[0],
+    )
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("a resumed run fitted a prior")
+
+    workdir = tmp_path / "run"  # a copy: the module's run stays at its step
+    shutil.copytree(run[3], workdir)
+    monkeypatch.setattr(flow_task, "quick_flow_prior", no_fit)
+    monkeypatch.setattr(task, "prior_views", no_fit)  # nor renders its views
+    resumed = config.copy_and_resolve_references()
+    resumed.train.steps = config.train.steps + 1
+    out = loop.fit(task, resumed, workdir, progress=False)
+    assert int(out.step) == config.train.steps + 1
+    # Other stand-in settings than the run started with: refused, not silently refitted.
+    other = config.copy_and_resolve_references()
+    other.flow.quick_steps += 1
+    with pytest.raises(ConfigError, match="stand-in flow prior was fitted with"):
+        loop.fit(task, other, workdir, progress=False)

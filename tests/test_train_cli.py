@@ -1,7 +1,7 @@
-"""train.py: --model picks the default --config, overrides and variants apply, typos fail; and
-one real command-line run (a subprocess) of the linear task from test_loop.py."""
+"""train.py (`epoch_jax.commands.train`): --model picks the default --config, overrides and
+variants apply, typos fail; and one real command-line run (a subprocess) of the linear task
+from test_loop.py."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -9,11 +9,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from absl import flags
+
+from epoch_jax import errors
+from epoch_jax.commands import train
 
 REPO = Path(__file__).resolve().parents[1]
-# ml_collections loads config files with the deprecated importlib load_module (not ours).
-pytestmark = pytest.mark.filterwarnings("ignore:the load_module:DeprecationWarning")
 
 # A config file like configs/<model>.py, with a variant ("short") selected by ':short'.
 _CONFIG = """
@@ -34,35 +34,26 @@ def get_config(arg=None):
 """
 
 
-@pytest.fixture(scope="module")
-def train_script():
-    spec = importlib.util.spec_from_file_location("train_script", REPO / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture
 def config_dir(tmp_path) -> Path:
     (tmp_path / "flow.py").write_text(_CONFIG)  # stands in for configs/flow.py
     return tmp_path
 
 
-def _parse(train_script, config_dir, *args):
-    return train_script.parse_flags(["train.py", *args], flags.FlagValues(), config_dir=config_dir)
+def _parse(config_dir, *args):
+    return train.parse_args(list(args), config_dir=config_dir)
 
 
-def test_default_config_comes_from_the_model(train_script, config_dir):
+def test_default_config_comes_from_the_model(config_dir):
     model, workdir, config = _parse(
-        train_script, config_dir, "--model=flow", "--config.train.steps=7", "--config.lr=0.5"
+        config_dir, "--model=flow", "--config.train.steps=7", "--config.lr=0.5"
     )
     assert (model, workdir) == ("flow", None)
     assert config.train.steps == 7 and config.lr == 0.5 and config.train.batch_size == 8
 
 
-def test_explicit_config_with_variant_and_overrides(train_script, config_dir):
+def test_explicit_config_with_variant_and_overrides(config_dir):
     model, workdir, config = _parse(
-        train_script,
         config_dir,
         "--model",
         "test_loop:LinearTask",
@@ -79,15 +70,18 @@ def test_explicit_config_with_variant_and_overrides(train_script, config_dir):
     [
         (["--model=flow", "--config.train.stepz=7"], 'Did you mean "steps"'),
         (["--model=flow", "--config.train.steps=seven"], "steps"),
+        (["--model=flow", "--config.train.steps"], "expected a value"),
+        (["--model=flow", "--bogus"], "unrecognized arguments: --bogus"),
+        (["--model=flow", f"--config={REPO / 'nowhere.py'}"], "no such config file"),
         (["--config.train.steps=7"], "--model is required"),
         (["--model=test_loop:LinearTask"], "pass --config"),
         (["--model=lifnet"], "unknown --model=lifnet: choose one of flow, liftnet, regnet"),
         (["--model=liftnet"], "no default config"),
     ],
 )
-def test_bad_flags_fail_clearly(train_script, config_dir, args, message):
-    with pytest.raises(flags.Error, match=message):
-        _parse(train_script, config_dir, *args)
+def test_bad_flags_fail_clearly(config_dir, args, message):
+    with pytest.raises(errors.UserError, match=message):
+        _parse(config_dir, *args)
 
 
 def test_command_line_run(config_dir, tmp_path):

@@ -30,6 +30,7 @@ import ml_collections
 import numpy as np
 
 from epoch_jax import skeleton
+from epoch_jax.errors import ConfigError
 
 _PARENTS = np.asarray(skeleton.PARENTS)
 _CHILDREN = skeleton.BONE_CHILDREN
@@ -664,23 +665,23 @@ def check_configs(augment_cfg, proportions_cfg) -> None:
     """ValueError naming the field for an out-of-range augmentation setting."""
     a, b = augment_cfg, proportions_cfg
     if int(a["copies"]) < 1:
-        raise ValueError(f"config.data.augment.copies: expected >= 1, got {a['copies']}")
+        raise ConfigError(f"config.data.augment.copies: expected >= 1, got {a['copies']}")
     for name in ("angle_prob", "symmetric_prob", "posture_prob", "mirror_prob"):
         if not 0.0 <= float(a[name]) <= 1.0:
-            raise ValueError(f"config.data.augment.{name}: expected in [0, 1], got {a[name]}")
+            raise ConfigError(f"config.data.augment.{name}: expected in [0, 1], got {a[name]}")
     if not 0.0 <= float(a["angle_max_deg"]) < 180.0:
-        raise ValueError(
+        raise ConfigError(
             f"config.data.augment.angle_max_deg: expected in [0, 180), got {a['angle_max_deg']}"
         )
     for name, value in (("augment.placement", a["placement"]), ("proportions.spread", b["spread"])):
         if float(value) < 0.0:
-            raise ValueError(f"config.data.{name}: expected >= 0, got {value}")
+            raise ConfigError(f"config.data.{name}: expected >= 0, got {value}")
     if float(a["synthetic_fraction"]) < 0.0:
-        raise ValueError(
+        raise ConfigError(
             f"config.data.augment.synthetic_fraction: expected >= 0, got {a['synthetic_fraction']}"
         )
     if not 0.0 <= float(b["reference_prob"]) <= 1.0:
-        raise ValueError(
+        raise ConfigError(
             f"config.data.proportions.reference_prob: expected in [0, 1], got {b['reference_prob']}"
         )
 

@@ -24,6 +24,7 @@ import ml_collections
 import numpy as np
 
 from epoch_jax.camera import MIN_DEPTH_MM, Camera
+from epoch_jax.errors import ConfigError
 
 # Camera serial numbers in the order of VideoPose3D's `h36m_cameras_intrinsic_params` (the
 # order of the 2D npz files' per-camera lists).
@@ -175,7 +176,7 @@ def _cfg_get(cfg: Any, name: str):
 def _uniform(rng: np.random.Generator, cfg, name: str, n: int) -> np.ndarray:
     lo, hi = (float(v) for v in _cfg_get(cfg, name))
     if hi < lo:
-        raise ValueError(
+        raise ConfigError(
             f"cameras config {name}: expected (low, high) with low <= high, got {(lo, hi)}"
         )
     return rng.uniform(lo, hi, size=n)
@@ -256,7 +257,7 @@ def random_cameras(
     azimuth = np.radians(_uniform(rng, cfg, "azimuth_deg", n))
     elevation = np.radians(_uniform(rng, cfg, "elevation_deg", n))
     if np.any(np.abs(elevation) >= np.radians(89.0)):
-        raise ValueError("cameras config elevation_deg: expected |elevation| < 89 degrees")
+        raise ConfigError("cameras config elevation_deg: expected |elevation| < 89 degrees")
     distance = _uniform(rng, cfg, "distance_mm", n)
     focal = _uniform(rng, cfg, "focal_px", n)
     offset = np.stack([_uniform(rng, cfg, "principal_offset_px", n) for _ in range(2)], -1)
@@ -264,7 +265,7 @@ def random_cameras(
     jitter = float(_cfg_get(cfg, "target_jitter_mm")) * rng.standard_normal((n, 3))
     image_size = np.asarray(_cfg_get(cfg, "image_size"), np.float64)
     if image_size.shape != (2,):
-        raise ValueError(f"cameras config image_size: expected (W, H), got {image_size}")
+        raise ConfigError(f"cameras config image_size: expected (W, H), got {image_size}")
 
     look = target + jitter
     direction = _view_direction(azimuth, elevation)
@@ -327,13 +328,13 @@ def _sample_any(rng: np.random.Generator, pelvis: np.ndarray, radius: np.ndarray
     n = pelvis.shape[0]
     sizes = np.asarray(_cfg_get(cfg, "image_sizes"), np.float64)
     if sizes.ndim != 2 or sizes.shape[1] != 2 or np.any(sizes <= 0):
-        raise ValueError(f"cameras config image_sizes: expected (W, H) pairs, got {sizes}")
+        raise ConfigError(f"cameras config image_sizes: expected (W, H) pairs, got {sizes}")
     size = sizes[rng.integers(0, len(sizes), n)]
     portrait = rng.random(n) < float(_cfg_get(cfg, "portrait_fraction"))
     size = np.where(portrait[:, None], size[:, ::-1], size)
     hfov = np.radians(_uniform(rng, cfg, "hfov_deg", n))
     if np.any(hfov <= 0) or np.any(hfov >= np.pi):
-        raise ValueError("cameras config hfov_deg: expected angles in (0, 180) degrees")
+        raise ConfigError("cameras config hfov_deg: expected angles in (0, 180) degrees")
     focal = size[:, 0] / (2.0 * np.tan(hfov / 2.0))
     short_half = np.arctan(np.min(size, -1) / (2.0 * focal))
     # Distance range: the person fits (max_fill) and is not tiny (min_fill), within the range.
@@ -346,7 +347,7 @@ def _sample_any(rng: np.random.Generator, pelvis: np.ndarray, radius: np.ndarray
     azimuth = rng.uniform(0.0, 2.0 * np.pi, n)
     elevation = np.radians(_uniform(rng, cfg, "elevation_deg", n))
     if np.any(np.abs(elevation) >= np.radians(89.0)):
-        raise ValueError("cameras config elevation_deg: expected |elevation| < 89 degrees")
+        raise ConfigError("cameras config elevation_deg: expected |elevation| < 89 degrees")
     roll = np.radians(_uniform(rng, cfg, "roll_deg", n))
     direction = _view_direction(azimuth, elevation)
     centre = pelvis + distance[:, None] * direction

@@ -15,6 +15,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import numpy as np
 
 # Defined with the readers at the bottom of the layers (the flow prior uses them too).
+from epoch_jax.errors import UserError
 from epoch_jax.fileio import DatasetFormatError
 
 __all__ = [
@@ -26,7 +27,7 @@ __all__ = [
 ]
 
 
-class DatasetNotFoundError(FileNotFoundError):
+class DatasetNotFoundError(UserError, FileNotFoundError):
     """A dataset path that does not exist (or lacks the files the loader needs).
 
     Args:

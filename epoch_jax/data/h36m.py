@@ -49,6 +49,7 @@ from epoch_jax.data.errors import (
     require_keys,
 )
 from epoch_jax.data.splits import dataset_split
+from epoch_jax.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -181,7 +182,7 @@ def finite_frames(checks, nan_policy: str, drops: dict, frame_ids=None) -> np.nd
 def check_option(name: str, value, choices: Sequence) -> None:
     """ValueError naming the config field when `value` is not one of `choices`."""
     if value not in choices:
-        raise ValueError(f"config.data.{name}: expected one of {list(choices)}, got {value!r}")
+        raise ConfigError(f"config.data.{name}: expected one of {list(choices)}, got {value!r}")
 
 
 def subsample_step(config_data) -> int:
@@ -190,7 +191,7 @@ def subsample_step(config_data) -> int:
     if step is None:
         return 1
     if int(step) != step or int(step) < 1:
-        raise ValueError(f"config.data.subsample: expected a positive integer, got {step!r}")
+        raise ConfigError(f"config.data.subsample: expected a positive integer, got {step!r}")
     return int(step)
 
 
@@ -392,7 +393,7 @@ def load(config_data, split: str) -> dict:
     cams = tuple(range(len(CAMERA_IDS))) if cams is None else tuple(int(c) for c in cams)
     for ci in cams:
         if not 0 <= ci < len(CAMERA_IDS):
-            raise ValueError(f"config.data.cameras: expected indices 0..3, got {list(cams)}")
+            raise ConfigError(f"config.data.cameras: expected indices 0..3, got {list(cams)}")
     actions_filter = config_data["actions"]
 
     file_3d, file_2d = locate_files(config_data["path"], input_2d)
@@ -417,7 +418,7 @@ def load(config_data, split: str) -> dict:
                 f"subject missing; the file has {sorted(pos3d)}",
             )
         if subject not in cameras.H36M_EXTRINSICS:
-            raise ValueError(
+            raise ConfigError(
                 f"config.data.subjects: {subject!r} has no published extrinsics "
                 f"(available: {sorted(cameras.H36M_EXTRINSICS)})"
             )

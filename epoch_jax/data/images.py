@@ -45,6 +45,7 @@ import numpy as np
 from epoch_jax import camera, fileio
 from epoch_jax.data import h36m, mpi_inf_3dhp
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
+from epoch_jax.errors import MissingFileError
 from epoch_jax.imaging import (
     ANTIALIAS_FACTOR,
     DEFAULT_MARGIN,
@@ -176,7 +177,7 @@ def read_image(path: str | os.PathLike, flags: int = cv2.IMREAD_COLOR) -> np.nda
     try:
         data = path.read_bytes()
     except (FileNotFoundError, IsADirectoryError) as err:
-        raise FileNotFoundError(f"{path}: no such image file") from err
+        raise MissingFileError(f"{path}: no such image file") from err
     problem = _incomplete(data)
     if problem is not None:
         raise DatasetFormatError(

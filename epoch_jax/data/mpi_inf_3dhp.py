@@ -66,6 +66,7 @@ from epoch_jax.data.h36m import (
     subsample_step,
 )
 from epoch_jax.data.splits import dataset_split
+from epoch_jax.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -570,7 +571,7 @@ def _load_train(config_data, root: Path, nan_policy: str) -> dict:
     cameras = DEFAULT_TRAIN_CAMERAS if cameras is None else tuple(int(c) for c in cameras)
     for ci in cameras:
         if not 0 <= ci < NUM_TRAIN_CAMERAS:
-            raise ValueError(
+            raise ConfigError(
                 f"config.data.cameras: expected indices 0..{NUM_TRAIN_CAMERAS - 1}, "
                 f"got {list(cameras)}"
             )
@@ -667,7 +668,7 @@ def _load_test(config_data, path: Path, nan_policy: str) -> dict:
     names = [str(n) for n in (config_data["sequences"] or TEST_SEQUENCES)]
     for n in names:
         if n not in TEST_IMAGE_SIZE:
-            raise ValueError(
+            raise ConfigError(
                 f"config.data.sequences: expected names from {TEST_SEQUENCES}, got {n!r}"
             )
     missing = [f"{n}/annot_data.mat" for n in names if not (root / n / "annot_data.mat").is_file()]

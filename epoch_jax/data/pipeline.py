@@ -50,6 +50,7 @@ from epoch_jax import imaging, keypoints
 from epoch_jax.camera import Camera
 from epoch_jax.data import augment, cameras, mocap, render, synthetic
 from epoch_jax.data.splits import dataset_split
+from epoch_jax.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -226,10 +227,10 @@ def _render_through(poses: np.ndarray, cfg: dict, rig: str, rng: np.random.Gener
             margin_px=float(cfg["margin_px"]),
         )
     if rig not in RIGS:
-        raise ValueError(f"config.data.rig: expected one of {RIGS} or 'auto', got {rig!r}")
+        raise ConfigError(f"config.data.rig: expected one of {RIGS} or 'auto', got {rig!r}")
     k = int(cfg["cameras_per_pose"])
     if k < 1:
-        raise ValueError(f"config.data.cameras_per_pose: expected >= 1, got {k}")
+        raise ConfigError(f"config.data.cameras_per_pose: expected >= 1, got {k}")
     repeated = np.repeat(poses, k, axis=0)
     if rig == "any":
         cam, image_size = cameras.any_cameras(rng, repeated, cfg["any_cameras"])
@@ -286,7 +287,7 @@ def _coco_route(
     each COCO keypoint of those missing (and filled) with probability `missing_prob`."""
     for name, value in (("coco_fraction", fraction), ("coco_missing_prob", missing_prob)):
         if not 0.0 <= value <= 1.0:
-            raise ValueError(f"config.data.{name}: expected a fraction in [0, 1], got {value}")
+            raise ConfigError(f"config.data.{name}: expected a fraction in [0, 1], got {value}")
     x2d = np.array(data["x2d"], np.float32)
     pick = np.flatnonzero(rng.random(len(x2d)) < fraction)
     if pick.size:
@@ -341,7 +342,7 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
     cfg = resolve_config(config_data)
     name = cfg["name"]
     if name not in DATASETS:
-        raise ValueError(f"config.data.name: expected one of {DATASETS}, got {name!r}")
+        raise ConfigError(f"config.data.name: expected one of {DATASETS}, got {name!r}")
     seed = int(cfg["seed"])
     sid = _split_id(split)
     if name in _LOADER_MODULES:
@@ -354,10 +355,10 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
     elif name == "synthetic":
         key = f"num_{split}"
         if cfg.get(key) is None:
-            raise ValueError(f"config.data.{key}: no synthetic pose count for split {split!r}")
+            raise ConfigError(f"config.data.{key}: no synthetic pose count for split {split!r}")
         count = cfg[key]
         if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"config.data.{key}: expected a number of synthetic poses >= 1, got {count!r}"
             )
         syn = cfg["synthetic"]
@@ -406,7 +407,7 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
     _log_drops(name, split, drops)
     if int(np.shape(data["x2d"])[0]) == 0:
         # Fail here, naming the dataset, rather than in the batching or the evaluation.
-        raise ValueError(
+        raise ConfigError(
             f"config.data: the {split!r} split of {name!r} (dataset split "
             f"{dataset_split(cfg, split)!r}{_path_note(cfg)}) has no pose-camera pairs: "
             f"{num_poses} poses, drops {drops}. Check config.data.path / .split / the camera "
@@ -434,7 +435,7 @@ def make_image_data(config_data, split: str) -> dict:
     cfg = resolve_image_config(config_data)
     name = cfg.name
     if name not in _IMAGE_READERS:
-        raise ValueError(f"config.data.name: expected one of {IMAGE_DATASETS}, got {name!r}")
+        raise ConfigError(f"config.data.name: expected one of {IMAGE_DATASETS}, got {name!r}")
     module, function = _IMAGE_READERS[name]
     data = getattr(importlib.import_module(module), function)(cfg, split)
     drops = data.pop("drops", None)

@@ -62,6 +62,7 @@ from epoch_jax.data.mpi_inf_3dhp import (
     rotation_to_z_up,
 )
 from epoch_jax.data.splits import dataset_split
+from epoch_jax.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -292,7 +293,7 @@ def load(config_data, split: str) -> dict:
         wanted = [str(w) for w in wanted]
         unknown = sorted(set(wanted) - {f.stem for f in files})
         if unknown:
-            raise ValueError(
+            raise ConfigError(
                 f"config.data.sequences: {unknown} not in split {split!r} "
                 f"(has {[f.stem for f in files]})"
             )

@@ -36,6 +36,7 @@ import numpy as np
 from epoch_jax import imaging, skeleton
 from epoch_jax.camera import Camera
 from epoch_jax.data import cameras, images, render, synthetic
+from epoch_jax.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -231,7 +232,7 @@ def make_image_set(config_data, split: str) -> dict:
         raise ValueError(f"split: expected one of {tuple(_SPLIT_IDS)}, got {split!r}")
     n = int(config_data[f"num_{split}"])
     if n < 1:
-        raise ValueError(f"config.data.num_{split}: expected a positive image count, got {n}")
+        raise ConfigError(f"config.data.num_{split}: expected a positive image count, got {n}")
     seed = int(config_data["seed"])
     crop_size = int(config_data["crop_size"])
     margin = float(config_data["box_margin"])

@@ -16,6 +16,7 @@ import numpy as np
 from epoch_jax import metrics, skeleton
 from epoch_jax.data import pipeline
 from epoch_jax.data.mpi_inf_3dhp import ACTIVITY_NAMES as MPI_INF_3DHP_ACTIVITIES
+from epoch_jax.errors import ConfigError
 from epoch_jax.metrics import METRIC_NAMES
 
 # Headline units: errors in mm, PCK / AUC in percent.
@@ -321,5 +322,5 @@ def describe_run(
 def get_protocol(name: str) -> Protocol:
     """The protocol of dataset `name` (a key of `PROTOCOLS`)."""
     if name not in PROTOCOLS:
-        raise ValueError(f"dataset: expected one of {sorted(PROTOCOLS)}, got {name!r}")
+        raise ConfigError(f"dataset: expected one of {sorted(PROTOCOLS)}, got {name!r}")
     return PROTOCOLS[name]

@@ -24,6 +24,7 @@ import numpy as np
 from absl import logging
 from flax import traverse_util
 
+from epoch_jax.errors import MissingFileError
 from epoch_jax.models import resnet, resnet_weights
 
 
@@ -111,7 +112,7 @@ def load_torch_checkpoint(path: str | os.PathLike, weights_only: bool = True) ->
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint: no file at {path}")
+        raise MissingFileError(f"checkpoint: no file at {path}")
     try:
         import torch  # optional dependency, only for reading PyTorch files
     except ImportError as e:

@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 from flax import serialization, traverse_util
 
+from epoch_jax.errors import MissingFileError
+
 # Prefix DistributedDataParallel puts on every key (SwAV's released checkpoints have it).
 DDP_PREFIX = "module."
 # Heads that are not part of the encoder: torchvision's classifier and SwAV's projection MLP
@@ -173,7 +175,7 @@ def load_flax_params(path: str | os.PathLike) -> dict:
     """Read a file written by `save_flax_params` -> {"params", "batch_stats"} of numpy arrays."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"weights_path: no file at {path}")
+        raise MissingFileError(f"weights_path: no file at {path}")
     try:
         tree = serialization.msgpack_restore(path.read_bytes())
     except Exception as e:  # msgpack raises several unrelated types for a foreign file

@@ -27,6 +27,7 @@ import jax
 import ml_collections
 from absl import logging
 
+from epoch_jax.errors import ConfigError
 from epoch_jax.training import sharding
 
 # What JAX 0.10's cluster plugins (jax/_src/clusters/{slurm,ompi}_cluster.py) read.
@@ -103,7 +104,7 @@ def initialize(config: ml_collections.ConfigDict | None) -> bool:
     kwargs = initialize_kwargs(p)
     if jax.distributed.is_initialized():
         if p.num_processes and p.num_processes != jax.process_count():
-            raise ValueError(
+            raise ConfigError(
                 f"config.parallel.num_processes={p.num_processes}, but JAX is already "
                 f"initialised with {jax.process_count()} processes"
             )

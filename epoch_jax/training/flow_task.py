@@ -22,8 +22,10 @@ State: `training.state.TrainState` with `params` = the trainable flow parameters
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
+import os
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -35,8 +37,9 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import flows, losses, padded_batches, skeleton
+from epoch_jax import flows, losses, padded_batches, run_files, skeleton
 from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 from epoch_jax.training import loop
 from epoch_jax.training.state import TrainState
 
@@ -44,6 +47,8 @@ SAMPLES_PNG = "flow_samples.png"
 SUMMARY_JSON = "flow_prior.json"
 
 _log = logging.getLogger(__name__)
+# WORKDIR/flow_prior/: a LiftNet or RegNet run's stand-in prior (`prepare_prior`).
+STANDIN_DIR = "flow_prior"
 
 
 def make_optimizer(config: ml_collections.ConfigDict) -> optax.GradientTransformation:
@@ -70,7 +75,7 @@ def frame_points(data: dict, frame: str) -> np.ndarray:
     if frame == "image":
         return np.asarray(data["x2d"], np.float32)
     if "cam" not in data:
-        raise ValueError(f"config.flow.frame={frame!r}: the 2D poses come without their cameras")
+        raise ConfigError(f"config.flow.frame={frame!r}: the 2D poses come without their cameras")
     fn = jax.jit(losses.prior_points, static_argnums=2)
     return np.asarray(fn(jnp.asarray(data["x2d"], jnp.float32), data["cam"], frame), np.float32)
 
@@ -80,7 +85,7 @@ def _poses_2d(data: Any, split: str, frame: str = "image") -> dict[str, np.ndarr
     if not isinstance(data, dict) or "x2d" not in data:
         raise ValueError(f"data[{split!r}]: expected a dict with an 'x2d' entry")
     if frame not in flows.PRIOR_FRAMES:
-        raise ValueError(f"config.flow.frame: expected one of {flows.PRIOR_FRAMES}, got {frame!r}")
+        raise ConfigError(f"config.flow.frame: expected one of {flows.PRIOR_FRAMES}, got {frame!r}")
     x2d = np.asarray(data["x2d"], np.float32)
     if x2d.ndim != 3 or x2d.shape[1:] != (skeleton.NUM_JOINTS, 2):
         raise ValueError(
@@ -272,20 +277,20 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
                 "num_steps": int(fc.quick_num_steps),
                 "hidden": int(fc.quick_hidden),
                 "noise_std": float(fc.noise_std),
-                "init_batch": min(4096, x2d.shape[0]),
+                "init_batch": min(int(fc.quick_init_batch), x2d.shape[0]),
                 "frame": fc.frame,
             },
             "optim": {
                 "lr": float(fc.quick_lr),
-                "warmup_steps": max(1, steps // 10),
-                "end_lr_factor": 0.01,
-                "weight_decay": 1e-5,
-                "grad_clip": 10.0,
+                "warmup_steps": max(1, int(steps * float(fc.quick_warmup_fraction))),
+                "end_lr_factor": float(fc.quick_end_lr_factor),
+                "weight_decay": float(fc.quick_weight_decay),
+                "grad_clip": float(fc.quick_grad_clip),
             },
             "train": {
                 "steps": steps,
                 "batch_size": min(int(fc.quick_batch_size), x2d.shape[0]),
-                "eval_batch_size": 4096,
+                "eval_batch_size": int(fc.quick_eval_batch_size),
             },
             "prior": {"low_quantile": flows.LOW_QUANTILE, "high_quantile": flows.HIGH_QUANTILE},
         }
@@ -299,6 +304,60 @@ def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigD
         steps, last.get("loss", float("nan")), prior["low"], prior["span"],
     )  # fmt: skip
     return prior
+
+
+def prepare_prior(
+    config: ml_collections.ConfigDict,
+    workdir: str | os.PathLike,
+    key: jax.Array,
+    x2d: Callable[[], np.ndarray],
+    who: str,
+    *,
+    warn: bool,
+) -> ml_collections.ConfigDict:
+    """A run's own stand-in prior: fitted once, saved in the workdir, read back on resume.
+
+    When the config asks for the stand-in (`flow.workdir` empty, `flow.quick_steps` > 0,
+    `loss.w_nf` > 0), the stand-in is fitted on `x2d()` (`quick_flow_prior`, seeded from
+    `key`) the first time and saved as a flow run's files in `WORKDIR/STANDIN_DIR/`
+    (`flow_prior.npz`, `config.json` with the stand-in's settings); later calls (a resumed run)
+    fit nothing. Returns the config with `flow.workdir` naming that folder (what
+    `prior_for`, `config.json`, `evaluate.py` and the exporter then read), or `config`
+    itself when it names a flow run or needs no prior. A stand-in fitted with other settings
+    than the config's is a `ConfigError` (the run would resume with another prior).
+    """
+    fc = config.flow
+    if float(config.loss.w_nf) == 0.0 or fc.workdir or int(fc.quick_steps) <= 0:
+        return config
+    out = Path(workdir).resolve() / STANDIN_DIR
+    settings = {k: fc[k] for k in sorted(fc.keys()) if k != "workdir"}
+    saved = run_files.read_run_config(out)
+    if saved is not None and (out / flows.PRIOR_FILENAME).is_file():
+        if saved.get("config", {}).get("standin") != json.loads(json.dumps(settings)):
+            raise ConfigError(
+                f"{out}: the run's stand-in flow prior was fitted with config.flow = "
+                f"{saved.get('config', {}).get('standin')}, this command asks for {settings}: "
+                "resume with the settings the run started with, or train in a new --workdir"
+            )
+        _log.info("%s: the run's stand-in flow prior from %s (fitted once)", who, out)
+    else:
+        message = (
+            f"{who}: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
+            f"({int(fc.quick_steps)} steps on the training poses' 2D, fitted now and saved in "
+            f"{out}). For the real prior, train one (`python train.py --model=flow`) and set "
+            "--config.flow.workdir."
+        )
+        if warn:
+            warnings.warn(message, NoFlowPriorWarning, stacklevel=3)
+        _log.warning(message)
+        prior = quick_flow_prior(x2d(), key, fc)
+        out.mkdir(parents=True, exist_ok=True)
+        flows.save_prior(out / flows.PRIOR_FILENAME, prior)
+        standin = ml_collections.ConfigDict({"standin": settings})
+        run_files.write_run_config(out, "flow", standin)  # last: it marks the folder complete
+    config = copy.deepcopy(config)
+    config.flow.workdir = str(out)
+    return config
 
 
 class NoFlowPriorWarning(UserWarning):
@@ -330,7 +389,7 @@ def prior_for(
         prior = flows.load_prior_from_workdir(fc.workdir)
         dim = flows.flow_dim(prior["params"])
         if dim != 2 * skeleton.NUM_JOINTS:
-            raise ValueError(
+            raise ConfigError(
                 f"config.flow.workdir={fc.workdir}: expected a flow over "
                 f"{2 * skeleton.NUM_JOINTS} values (17 joints x 2), got {dim}"
             )
@@ -346,7 +405,7 @@ def prior_for(
             warnings.warn(message, NoFlowPriorWarning, stacklevel=3)
         _log.warning(message)
         return quick_flow_prior(x2d() if callable(x2d) else x2d, key, fc)
-    raise ValueError(
+    raise ConfigError(
         "config.flow: L_NF needs a flow prior: set flow.workdir to a flow run, or "
         "flow.quick_steps > 0 for a quick stand-in, or loss.w_nf = 0 to train without L_NF"
     )

@@ -67,8 +67,9 @@ from epoch_jax import (
 )
 from epoch_jax.camera import Camera
 from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
-from epoch_jax.training.flow_task import frame_points, make_optimizer, prior_for
+from epoch_jax.training.flow_task import frame_points, make_optimizer, prepare_prior, prior_for
 from epoch_jax.training.state import TrainState
 
 LIFTED_PNG = "liftnet_lifted.png"
@@ -109,12 +110,12 @@ def settings_for(config: ml_collections.ConfigDict, prior: dict | None) -> Setti
 
 def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
     if config.supervision not in SUPERVISIONS:
-        raise ValueError(
+        raise ConfigError(
             f"config.supervision: expected one of {SUPERVISIONS}, got {config.supervision!r}"
         )
     camera.projection_fns(config.camera_model)  # validates the name
     if config.loss.bone_prior not in BONE_PRIORS:
-        raise ValueError(
+        raise ConfigError(
             f"config.loss.bone_prior: expected one of {BONE_PRIORS}, got {config.loss.bone_prior!r}"
         )
     weights = {k: float(config.loss[k]) for k in losses.DEFAULT_WEIGHTS}
@@ -122,12 +123,12 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
     nz = config.data.noise_2d
     noise = (float(nz.std), float(nz.outlier_prob), float(nz.outlier_std), float(nz.swap_prob))
     if min(noise) < 0.0 or noise[1] > 1.0 or noise[3] > 1.0:
-        raise ValueError(
+        raise ConfigError(
             "config.data.noise_2d: expected std >= 0, 0 <= outlier_prob <= 1, outlier_std >= 0, "
             f"0 <= swap_prob <= 1, got {nz.to_dict()}"
         )
     if nz.joint_profile not in JOINT_PROFILES:
-        raise ValueError(
+        raise ConfigError(
             f"config.data.noise_2d.joint_profile: expected one of {JOINT_PROFILES}, "
             f"got {nz.joint_profile!r}"
         )
@@ -140,7 +141,7 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
         ("loss.limbs", config.loss.limbs, losses.LIMBS_FORMS),
     ):
         if value not in allowed:
-            raise ValueError(f"config.{name}: expected one of {allowed}, got {value!r}")
+            raise ConfigError(f"config.{name}: expected one of {allowed}, got {value!r}")
     return Settings(
         config.camera_model,
         config.supervision == "full",
@@ -333,7 +334,7 @@ class LiftNetTask:
         """(train, val) lifting data `{"x2d", "y3d", "cam"}` (`data.pipeline`)."""
         source = config.data.input
         if source not in regnet_inputs.INPUTS:
-            raise ValueError(
+            raise ConfigError(
                 f"config.data.input: expected one of {regnet_inputs.INPUTS}, got {source!r}"
             )
         val_split = config.data.val_split
@@ -377,7 +378,7 @@ class LiftNetTask:
         """
         quick_rig = config.flow.quick_rig
         if quick_rig not in ("", "random"):
-            raise ValueError(f"config.flow.quick_rig: expected '' or 'random', got {quick_rig!r}")
+            raise ConfigError(f"config.flow.quick_rig: expected '' or 'random', got {quick_rig!r}")
         rig = pipeline.rig_of(config.data)
         # Random rigs already show every view; loaded datasets cannot be re-rendered.
         views_all = (None, "random", "any")
@@ -406,9 +407,17 @@ class LiftNetTask:
         ratios = jax.jit(losses.bone_ratios)(poses)
         return jnp.mean(ratios, axis=0).astype(jnp.float32)
 
+    def prepare(self, config, workdir, key, train) -> ml_collections.ConfigDict:
+        """The run's stand-in prior, fitted once into the workdir (`flow_task.prepare_prior`);
+        `key` is `init_state`'s, so the prior is the one `init_state` alone would fit."""
+        _, k_flow = jax.random.split(key)
+        views = lambda: frame_points(self.prior_views(config, train), config.flow.frame)
+        return prepare_prior(config, workdir, k_flow, views, "LiftNet", warn=False)
+
     def init_state(self, config, key, train) -> tuple[TrainState, Callable]:
         """(state, step): a fresh LiftNet, optimizer, flow prior and bone prior, and the
-        `train_step` bound to the network and settings."""
+        `train_step` bound to the network and settings. After `prepare` (as `loop.fit` calls
+        it) the prior is a file read; without it (an in-memory fit) the stand-in is fitted."""
         k_init, k_flow = jax.random.split(key)
         prior = self.flow_prior(config, k_flow, train)
         return self.make_state(config, k_init, prior, self.bone_prior(config, train))

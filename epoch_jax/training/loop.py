@@ -47,8 +47,9 @@ from absl import logging
 from jax.experimental import multihost_utils
 from tqdm.auto import tqdm
 
-from epoch_jax import precision
+from epoch_jax import errors, precision
 from epoch_jax.data.batching import EpochIterator
+from epoch_jax.errors import ConfigError
 from epoch_jax.run_files import CHECKPOINT_DIR, Checkpointer, abstract_like, write_run_config
 from epoch_jax.training import distributed, metrics_log, sharding
 from epoch_jax.training.task import Task
@@ -59,7 +60,7 @@ TRAIN_FIELDS = ("steps", "batch_size", "log_every", "eval_every", "ckpt_every", 
 _PREFETCH = 2
 
 
-class NonFiniteLossError(FloatingPointError):
+class NonFiniteLossError(errors.RunFailure, FloatingPointError):
     """A training metric became NaN or infinite; the message says how to resume."""
 
 
@@ -116,6 +117,7 @@ def fit(
 
     train, val = task.load_data(config)
     init_key, step_key = jax.random.split(jax.random.key(config.seed))
+    config = _prepare(task, config, workdir, init_key, train, is_main)
     state, step = _init_state(task, config, init_key, train)
     state = _own_copy(dp.put_state(state))
 
@@ -232,6 +234,23 @@ def _info(msg: str, *args) -> None:
     """`logging.info` on process 0 only (the others would repeat every line)."""
     if jax.process_index() == 0:
         logging.info(msg, *args)
+
+
+def _prepare(task: Task, config, workdir: Path, key, train, is_main: bool):
+    """`task.prepare`'s config (training/task.py: artefacts fitted once into the workdir, such
+    as a stand-in prior), recorded in config.json; `config` for a task without one. Process 0
+    prepares; the others then read what it wrote."""
+    prepare = getattr(task, "prepare", None)
+    if prepare is None:
+        return config
+    if is_main:
+        config = prepare(config, workdir, key, train)
+    if jax.process_count() > 1:
+        multihost_utils.sync_global_devices(f"epoch_jax fit {task.name} prepared")
+        if not is_main:
+            config = prepare(config, workdir, key, train)
+    write_run_config(workdir, task.name, config, write=is_main)
+    return config
 
 
 def _init_state(task: Task, config, key, train) -> tuple[Any, Any]:
@@ -507,26 +526,26 @@ def _next_batch(batches: Iterator, step: int) -> Any:
 def _int_field(config: ml_collections.ConfigDict, field: str, *, minimum: int) -> int:
     """`config.train.<field>`, an int >= minimum (`fit_in_memory`)."""
     if "seed" not in config or "train" not in config or field not in config.train:
-        raise ValueError(f"the config needs 'seed' and 'train.{field}' (an int)")
+        raise ConfigError(f"the config needs 'seed' and 'train.{field}' (an int)")
     value = config.train[field]
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"config.train.{field} must be an int >= {minimum}, received {value!r}")
+        raise ConfigError(f"config.train.{field} must be an int >= {minimum}, received {value!r}")
     return value
 
 
 def _train_settings(config: ml_collections.ConfigDict) -> dict[str, int]:
     for field in ("seed", "dtype", "train"):
         if field not in config:
-            raise ValueError(f"the config has no field {field!r} (needed by training.loop.fit)")
+            raise ConfigError(f"the config has no field {field!r} (needed by training.loop.fit)")
     hp = {}
     for field in TRAIN_FIELDS:
         if field not in config.train:
-            raise ValueError(f"the config has no field 'train.{field}' (an int)")
+            raise ConfigError(f"the config has no field 'train.{field}' (an int)")
         hp[field] = config.train[field]
     minimum = {"steps": 1, "batch_size": 1, "log_every": 1, "keep_checkpoints": 1}
     for field, value in hp.items():
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum.get(field, 0):
-            raise ValueError(
+            raise ConfigError(
                 f"config.train.{field} must be an int >= {minimum.get(field, 0)}, "
                 f"received {value!r}"
             )

@@ -58,10 +58,12 @@ import optax
 
 from epoch_jax import camera, cycle, flows, imaging, losses, metrics, padded_batches, rle, skeleton
 from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet, resnet
 from epoch_jax.training.flow_task import (  # noqa: F401 (NoFlowPriorWarning: re-exported)
     NoFlowPriorWarning,
     make_optimizer,
+    prepare_prior,
     prior_for,
 )
 from epoch_jax.training.state import TrainState
@@ -238,12 +240,19 @@ class RegNetTask:
         """The frozen prior for L_NF, or None when the term is off (module docstring)."""
         prior = prior_for(config, key, train["x2d"], "RegNet", warn=True)
         if prior is not None and flows.prior_frame(prior) != "image":
-            raise ValueError(
+            raise ConfigError(
                 f"config.flow.workdir={config.flow.workdir}: RegNet scores its crops' 2D as they "
                 f"are and needs a prior of image-plane poses, got a {flows.prior_frame(prior)!r} "
                 "(train one with --config.flow.frame=image)"
             )
         return prior
+
+    def prepare(self, config, workdir, key, train) -> ml_collections.ConfigDict:
+        """The run's stand-in prior, fitted once into the workdir (`flow_task.prepare_prior`)
+        with `init_state`'s key for it."""
+        _, _, k_flow = jax.random.split(key, 3)
+        x2d = lambda: train["x2d"]
+        return prepare_prior(config, workdir, k_flow, x2d, "RegNet", warn=True)
 
     def init_state(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
         """(state, step): a fresh RegNet (encoder weights from config.encoder.weights_path if

@@ -15,6 +15,7 @@ from typing import Any
 
 import ml_collections
 
+from epoch_jax.errors import ConfigError
 from epoch_jax.training import loop, registry
 
 DEFAULT_WORKDIR_ROOT = Path("workdirs")  # workdirs/<model>
@@ -28,19 +29,19 @@ def default_config_file(
     or unknown, or when no config is given and none exists."""
     models = ", ".join(registry.available_models())
     if not model:
-        raise ValueError(f"--model is required (one of {models})")
+        raise ConfigError(f"--model is required (one of {models})")
     if registry.is_builtin(model):
         default = Path(config_dir) / f"{model}.py"
         if not default.exists() and not config_given:
-            raise ValueError(f"no default config {default} for --model={model}")
+            raise ConfigError(f"no default config {default} for --model={model}")
         return default
     if ":" not in model:
-        raise ValueError(
+        raise ConfigError(
             f"unknown --model={model}: choose one of {models} "
             "(or a task class as package.module:TaskClass)"
         )
     if not config_given:
-        raise ValueError(f"--model={model} is not a built-in model: pass --config=<file.py>")
+        raise ConfigError(f"--model={model} is not a built-in model: pass --config=<file.py>")
     return None
 
 

@@ -36,6 +36,8 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
+from epoch_jax.errors import ConfigError
+
 DATA_AXIS = "data"
 INITIALIZE_MODES = ("auto", "never", "always")
 
@@ -64,7 +66,7 @@ def parallel_settings(config: ml_collections.ConfigDict | None) -> ml_collection
     if given is not None:
         unknown = sorted(set(given.keys()) - set(out.keys()))
         if unknown:
-            raise ValueError(
+            raise ConfigError(
                 f"config.parallel has unknown fields {unknown}; expected a subset of "
                 f"{sorted(out.keys())}"
             )
@@ -104,7 +106,7 @@ def mesh_devices(num_devices: int = 0) -> list[jax.Device]:
     local = jax.local_devices()
     n = len(local) if num_devices == 0 else num_devices
     if n > len(local):
-        raise ValueError(
+        raise ConfigError(
             f"config.parallel.num_devices={num_devices}: process {jax.process_index()} has only "
             f"{len(local)} local devices ({local[0].platform})"
         )
@@ -115,7 +117,7 @@ def mesh_devices(num_devices: int = 0) -> list[jax.Device]:
     for p in sorted(by_process):
         devs = sorted(by_process[p], key=lambda d: d.id)
         if len(devs) < n:
-            raise ValueError(
+            raise ConfigError(
                 f"config.parallel.num_devices={num_devices}: process {p} has only {len(devs)} "
                 "devices (every process needs as many)"
             )
@@ -139,13 +141,13 @@ def make_mesh(parallel: ml_collections.ConfigDict | None = None) -> Mesh:
     known = math.prod(n for n in shape if n != -1)
     if -1 in shape:
         if len(devices) % known:
-            raise ValueError(
+            raise ConfigError(
                 f"config.parallel.mesh_shape={tuple(p.mesh_shape)}: {len(devices)} devices are "
                 f"not divisible by {known}"
             )
         shape[shape.index(-1)] = len(devices) // known
     if math.prod(shape) != len(devices):
-        raise ValueError(
+        raise ConfigError(
             f"config.parallel.mesh_shape={tuple(p.mesh_shape)} holds {math.prod(shape)} devices, "
             f"but {len(devices)} are in use ({jax.process_count()} process(es) x "
             f"{len(devices) // jax.process_count()}; config.parallel.num_devices={p.num_devices})"

@@ -14,10 +14,14 @@ needs (`functools.partial(train_step, model, settings)`: the Flax module and the
 resolved from the config and the init) beside the fresh state, so the loop only ever sees
 `step(state, batch, key) -> (state, metrics)`. The loop jits that bound step once per run
 (`loop._compile_step`, which checks its contract) and calls `init_state` on resume too (the
-checkpoint then replaces the state, the step stays); `loop.fit_in_memory` trains a task the
-same way without a workdir. `evaluate` and `finalize` rebuild what
-they need from the config (a model is cheap to build, and the module-level jitted functions
-they call are cached by JAX on their static arguments, the model and settings, not on the task).
+checkpoint then replaces the state, the step stays), so `init_state` must be cheap: work that
+a run does once (fitting a stand-in prior) goes in the optional `prepare(config, workdir, key,
+train) -> config`, which `loop.fit` calls first and which saves its result in the workdir and
+reads it back on resume (the returned config names it; it is what config.json records).
+`loop.fit_in_memory` trains a task the same way without a workdir. `evaluate` and `finalize`
+rebuild what they need from the config (a model is cheap to build, and the module-level
+jitted functions they call are cached by JAX on their static arguments, the model and
+settings, not on the task).
 """
 
 from __future__ import annotations
@@ -48,7 +52,8 @@ class Task(Protocol):
         """(state, step): a fresh train state (a flax `TrainState` or subclass; any pytree
         with `.step`) and the pure step that trains it.
 
-        May run data-dependent initialisation (ActNorm, a stand-in prior) on `train`.
+        May run cheap data-dependent initialisation (ActNorm) on `train`; a run's expensive
+        one-off work belongs in `prepare` (module docstring).
         `step(state, batch, key) -> (state, metrics)`: `metrics` holds `loss` and every loss
         term as scalars. The loop jits it once and passes the run key; the step derives its
         randomness with `jax.random.fold_in(key, state.step)`. Bind static arguments (the

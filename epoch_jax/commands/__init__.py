@@ -1,0 +1,43 @@
+"""The installed commands (`epoch-jax train|evaluate|demo|lift-video|export`), one argparse
+stack (`epoch_jax.arguments`) and one error boundary (`epoch_jax.cli`) for all of them.
+
+`python train.py` and `python evaluate.py` in the checkout are thin wrappers of
+`commands.train.main` and `commands.evaluate.main`; `python -m epoch_jax.demo`,
+`python -m epoch_jax.lift_video` and `python -m epoch_jax.export_pretrained` stay as well.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from epoch_jax import demo, export_pretrained, lift_video
+from epoch_jax.commands import evaluate, train
+
+PROG = "epoch-jax"
+# Subcommand -> (its `main(argv, prog=...)`, one line of help).
+COMMANDS = {
+    "train": (train.main, "train one model (flow, liftnet, regnet)"),
+    "evaluate": (evaluate.main, "evaluate a run or the bundled model"),
+    "demo": (demo.main, "lift the person in one photo"),
+    "lift-video": (lift_video.main, "lift a detector's keypoints of a video"),
+    "export": (export_pretrained.main, "export a LiftNet run as a model bundle"),
+}
+USAGE = f"usage: {PROG} {{{','.join(COMMANDS)}}} [--help] ...\n\n" + "\n".join(
+    f"  {name:<11} {text}" for name, (_, text) in COMMANDS.items()
+)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """`epoch-jax COMMAND ARGS...`: run COMMAND's `main(ARGS)`."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        sys.stdout.write(USAGE + "\n")
+        raise SystemExit(0 if argv else 2)
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        sys.stderr.write(
+            f"{PROG}: error: unknown command {name!r}; choose one of {list(COMMANDS)}\n"
+        )
+        raise SystemExit(2)
+    COMMANDS[name][0](rest, prog=f"{PROG} {name}")
