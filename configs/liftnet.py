@@ -42,7 +42,7 @@ from __future__ import annotations
 import ml_collections
 
 from epoch_jax import cycle, flows, losses
-from epoch_jax.data import augment, cameras
+from epoch_jax.data import pipeline
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
 from epoch_jax.training import sharding
@@ -68,16 +68,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.supervision = "none"  # "none" (the method) or "full" (the supervised baseline)
 
     # ------------------------------------------------------------------ data
-    config.data = ml_collections.ConfigDict()
-    config.data.name = "synthetic"  # data.pipeline.DATASETS
-    config.data.path = ""  # mocap npz / dataset folder
-    config.data.val_split = "val"
-    config.data.seed = 0
-    config.data.num_train = 100_000  # synthetic poses per split
-    config.data.num_val = 5_000
-    config.data.num_test = 10_000
-    config.data.rig = "auto"  # random cameras for synthetic, the H36M rig for mocap
-    config.data.cameras_per_pose = 1  # random rig: cameras drawn per 3D pose
+    # Every reader option (pipeline.default_data_config: name, path, split, rig, input_2d,
+    # subsample, subjects, ...), so that each is a --config.data.<field> flag; below, what
+    # LiftNet adds or sets otherwise.
+    config.data = pipeline.default_data_config()
+    config.data.num_val = 5_000  # synthetic validation poses: half the default, evaluated often
     # "gt": 2D rendered / labelled through the dataset's cameras; "regnet": the estimates of
     # the RegNet run `regnet_workdir` on its own image set (epoch_jax/regnet_inputs.py, the
     # paper's "Pred" rows; the other data fields are then unused).
@@ -97,16 +92,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
             "swap_prob": 0.0,
         }
     )
-    config.data.coco_fraction = 0.0  # share of the pairs through the COCO-detector route
-    config.data.coco_missing_prob = 0.0  # of those, COCO keypoints dropped and filled in
-    # 3D augmentation of the training poses (data/augment.py): more motion and every body.
-    # Off here and in the paper presets; the release preset turns it on.
-    config.data.augment = augment.default_augment_config()
-    config.data.proportions = augment.default_proportions_config()
-    # "Estimated cameras": the model is given a perturbed camera (train and val) while the 2D
-    # was rendered through the true one; zeros = the true camera. The paper's LiftNet consumes
-    # estimated cameras; cameras.estimated_camera_noise_config() holds a plausible level.
-    config.data.camera_noise = cameras.default_camera_noise_config()
+    # data.coco_fraction / coco_missing_prob (the COCO-detector route), data.augment /
+    # data.proportions (3D augmentation, data/augment.py: the release preset turns it on) and
+    # data.camera_noise ("estimated cameras": the model is given a perturbed camera while the
+    # 2D was rendered through the true one; cameras.estimated_camera_noise_config() holds a
+    # plausible level) are off by default, as in the paper presets.
 
     # ------------------------------------------------------------------ model
     config.model = ml_collections.ConfigDict()

@@ -23,7 +23,7 @@ from __future__ import annotations
 import ml_collections
 
 from epoch_jax import rle
-from epoch_jax.data import images, synthetic_images
+from epoch_jax.data import pipeline, synthetic_images
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet
 from epoch_jax.training import sharding
@@ -43,24 +43,16 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (epoch_jax/precision.py)
 
     # ------------------------------------------------------------------ data
-    config.data = ml_collections.ConfigDict()
-    config.data.name = "synthetic_images"  # data.pipeline.IMAGE_DATASETS
-    config.data.val_split = "val"
-    config.data.seed = 0
+    # Every reader and crop option (pipeline.default_image_data_config: name, path, split,
+    # input_2d, subsample, image_root, ...), so that each is a --config.data.<field> flag;
+    # below, what RegNet sets otherwise.
+    config.data = pipeline.default_image_data_config()
     config.data.crop_size = 64  # S: the square crop fed to the encoder (paper: 224)
-    config.data.box_margin = images.DEFAULT_MARGIN  # box half side / the pose's extent
     config.data.num_train = 2048  # synthetic crops per split
     config.data.num_val = 256
     config.data.num_test = 256
     config.data.synthetic_images = synthetic_images.default_config(image_px=256)
-    # Real datasets (epoch_jax/data/images.py, h36m.py, mpi_inf_3dhp.py).
-    config.data.path = ""  # H36M: the VideoPose3D npz folder; 3DHP: the test-set root
-    config.data.image_root = ""  # H36M: the folder holding images/ (mmpose layout)
-    config.data.image_layout = "mmpose"  # or a str.format template (images.py)
-    config.data.input_2d = "gt"  # H36M 2D labels: the published ground truth
-    config.data.subsample = 5  # every 5th frame: the 10 fps of the mmpose layout
-    config.data.num_threads = 4  # image decoding threads per batch
-    config.data.nan_policy = "error"
+    config.data.subsample = 5  # H36M: every 5th frame, the 10 fps of the mmpose layout
 
     # ------------------------------------------------------------------ network
     config.encoder = ml_collections.ConfigDict()

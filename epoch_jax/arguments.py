@@ -161,8 +161,11 @@ def _parse_value(name: str, text: str, current):
         if not isinstance(value, tuple | list):
             raise bad("a tuple such as (1, 2)")
         return type(current)(value)
-    # None (a field without a value yet) and other types: a Python literal, else the text.
+    # None (a field without a value yet, such as data.subjects) and other types: a Python
+    # literal, else a comma-separated list of names ("S9,S11"), else the text.
     value = _literal(text)
+    if value is _NOT_LITERAL and "," in text:
+        return tuple(part.strip() for part in text.split(","))
     return text if value is _NOT_LITERAL else value
 
 

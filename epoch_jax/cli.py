@@ -32,6 +32,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from absl import flags as absl_flags
 from absl import logging as absl_logging
 
 from epoch_jax import errors
@@ -105,6 +106,12 @@ def install_quiet_logging() -> QuietThirdPartyInfo | None:
 def setup_logging() -> None:
     """epoch_jax's INFO lines on stderr (absl's handler, as an absl app has them), the
     third-party ones quiet (`install_quiet_logging`)."""
+    # absl's handler formats as an absl app's ("I1220 16:38:48.71 file.py:6] ..."); its
+    # flags are not ours (arguments.py parses the command line), so mark them parsed to keep
+    # the defaults without its "logging before flag parsing" notice.
+    if not absl_flags.FLAGS.is_parsed():
+        absl_flags.FLAGS.mark_as_parsed()
+    absl_logging.use_absl_handler()
     absl_logging.set_verbosity(absl_logging.INFO)
     absl_logging.set_stderrthreshold(absl_logging.INFO)
     install_quiet_logging()

@@ -11,7 +11,6 @@ functions in this process (no subprocess); the training-loop checks stop before 
 
 import importlib.util
 import json
-import sys
 import traceback
 from pathlib import Path
 
@@ -20,12 +19,14 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import pytest
-from absl import flags
 
 from epoch_jax import camera, metrics, normalization, run_files
 from epoch_jax.camera import Camera
 from epoch_jax.cli import UserError
+from epoch_jax.commands import evaluate as evaluate_command
+from epoch_jax.commands import train as train_command
 from epoch_jax.data import batching, errors, mocap, pipeline, render
+from epoch_jax.errors import ConfigError, UsageError
 from epoch_jax.evaluation import command
 from epoch_jax.training import loop, registry
 
@@ -790,14 +791,12 @@ def test_value_checks_skip_traced_inputs():
 # ----------------------------------------------------------------------------- train.py
 @pytest.fixture(scope="module")
 def train_script():
-    spec = importlib.util.spec_from_file_location("train_script_bad_inputs", REPO / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """The command behind train.py."""
+    return train_command
 
 
 def _parse(train_script, *args):
-    return train_script.parse_flags(["train.py", *args], flags.FlagValues())
+    return train_script.parse_args(list(args))
 
 
 @pytest.mark.parametrize(
@@ -822,7 +821,7 @@ def _parse(train_script, *args):
     ],
 )
 def test_train_cli_rejects_bad_flags(train_script, args, message):
-    with pytest.raises(flags.Error, match=message):
+    with pytest.raises(UserError, match=message):
         _parse(train_script, *args)
 
 
@@ -902,38 +901,24 @@ def test_nan_guard_on_the_flow_names_step_terms_and_resume(tmp_path):
 # ----------------------------------------------------------------------------- evaluate.py
 @pytest.fixture(scope="module")
 def evaluate_cli():
-    spec = importlib.util.spec_from_file_location("evaluate_cli_bad_inputs", REPO / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their module by name
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+    """The command behind evaluate.py."""
+    return evaluate_command
 
 
 def test_evaluate_a_run_killed_during_its_first_checkpoint(evaluate_cli, tmp_path):
     # Only orbax's unfinished temporary directory exists: no checkpoint, say how to train.
     (tmp_path / "checkpoints" / "100.orbax-checkpoint-tmp" / "state").mkdir(parents=True)
-    args = evaluate_cli.parse_flags(
-        ["evaluate.py", "--dataset=synthetic", f"--workdir={tmp_path}"], flags.FlagValues()
-    )
+    args = evaluate_cli.parse_args(["--dataset=synthetic", f"--workdir={tmp_path}"])
     with pytest.raises(UserError, match=r"(?s)No checkpoint in .*python train\.py --model=liftnet"):
         command.load_predictor(args, {"model": "liftnet"})
 
 
 def test_evaluate_rejects_unknown_dataset_and_data_keys(evaluate_cli, tmp_path):
-    with pytest.raises(flags.IllegalFlagValueError):
-        evaluate_cli.parse_flags(
-            ["evaluate.py", "--dataset=cmu", f"--workdir={tmp_path}"], flags.FlagValues()
-        )
-    with pytest.raises(flags.Error, match="config"):
-        evaluate_cli.parse_flags(
-            [
-                "evaluate.py",
-                "--dataset=synthetic",
-                f"--workdir={tmp_path}",
-                "--config.data.num_tset=3",
-            ],
-            flags.FlagValues(),
+    with pytest.raises(UsageError, match="--dataset: invalid choice: 'cmu'"):
+        evaluate_cli.parse_args(["--dataset=cmu", f"--workdir={tmp_path}"])
+    with pytest.raises(ConfigError, match="config"):
+        evaluate_cli.parse_args(
+            ["--dataset=synthetic", f"--workdir={tmp_path}", "--config.data.num_tset=3"]
         )
 
 

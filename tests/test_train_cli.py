@@ -12,6 +12,7 @@ import pytest
 
 from epoch_jax import errors
 from epoch_jax.commands import train
+from epoch_jax.data import pipeline
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -112,3 +113,46 @@ def test_command_line_run(config_dir, tmp_path):
     saved = json.loads((workdir / "config.json").read_text())
     assert saved["model"] == "linear" and saved["config"]["train"]["steps"] == 3
     assert (workdir / "checkpoints" / "3").is_dir()
+
+
+def _dotted(tree, prefix=""):
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            yield from _dotted(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}"
+
+
+@pytest.mark.parametrize(
+    ("model", "defaults"),
+    [
+        ("flow", pipeline.default_data_config),
+        ("liftnet", pipeline.default_data_config),
+        ("regnet", pipeline.default_image_data_config),
+    ],
+)
+def test_every_reader_option_is_a_flag(model, defaults):
+    """Each model config's `config.data` holds every field the readers read (the readers fill
+    nothing from defaults out of the flags' reach), so each is a --config.data.* flag."""
+    _, _, config = train.parse_args([f"--model={model}"])
+    have = set(_dotted(config.data.to_dict()))
+    # A group the defaults leave None (data.synthetic_images) that the config fills in.
+    have |= {k.rsplit(".", n)[0] for k in have for n in range(1, k.count(".") + 1)}
+    # data.split: a role -> split mapping whose roles a preset may narrow.
+    wanted = {k for k in _dotted(defaults().to_dict()) if not k.startswith("split.")}
+    assert wanted <= have, sorted(wanted - have)
+    # The paper's detected-2D rows on Human3.6M, a frame step and a subject list, from flags.
+    _, _, h36m = train.parse_args(
+        [
+            f"--model={model}",
+            "--config.data.name=h36m",
+            "--config.data.input_2d=cpn",
+            "--config.data.subsample=5",
+            "--config.data.subjects=S9,S11",
+            "--config.data.actions=('Walking',)",
+            "--config.data.univ=false",
+        ]
+    )
+    assert (h36m.data.name, h36m.data.input_2d, h36m.data.subsample) == ("h36m", "cpn", 5)
+    assert h36m.data.subjects == ("S9", "S11") and h36m.data.actions == ("Walking",)
+    assert h36m.data.univ is False

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import ml_collections
 
 from epoch_jax import arguments, cli
+from epoch_jax.errors import UsageError
 from epoch_jax.training import registry, run
 
 PROG = "epoch-jax train"
@@ -55,7 +56,11 @@ def parse_args(
 ) -> TrainRequest:
     """The request of a command line (`argv` without the program name)."""
     rest, overrides = arguments.split_overrides(argv)
-    ns = build_parser(prog).parse_args(rest)
+    ns, extra = build_parser(prog).parse_known_args(rest)
+    if any(a.startswith("-") for a in extra):
+        raise UsageError(f"unrecognized arguments: {' '.join(extra)}")
+    if extra:
+        raise UsageError(f"unexpected positional arguments: {extra}")
     config_dir = arguments.config_dir() if config_dir is None else config_dir
     file = run.default_config_file(ns.model, config_dir, config_given=ns.config is not None)
     config = arguments.load_config(ns.config if ns.config is not None else file)
