@@ -280,3 +280,45 @@ def pck_curve_png(
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def flow_samples_png(path, sampled: np.ndarray, real: np.ndarray) -> None:
+    """PNG of normalised 2D poses: sampled (top row) and real (bottom row), (n, 17, 2) each."""
+    n = max(len(sampled), len(real))
+    fig = Figure(figsize=(1.6 * n, 3.6))
+    FigureCanvasAgg(fig)
+    for row, (poses, title) in enumerate(((sampled, "sampled"), (real, "real"))):
+        for i, pose in enumerate(poses):
+            ax = fig.add_subplot(2, n, row * n + i + 1)
+            plot_skeleton_2d(ax, pose)
+            ax.set_aspect("equal", adjustable="box")  # fixed limits: the same scale everywhere
+            ax.set_xlim(-2.5, 2.5)
+            ax.set_ylim(2.5, -2.5)  # image coordinates: v grows downwards
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if i == 0:
+                ax.set_ylabel(title)
+    fig.suptitle("Glow 2D pose prior: samples (T = 1) vs real normalised poses")
+    fig.savefig(path, dpi=80)
+
+
+def crop_predictions_png(path, crops: np.ndarray, gt: np.ndarray, pred: np.ndarray) -> None:
+    """PNG of crops with the ground-truth (white, dashed) and predicted 2D poses, crop px."""
+    n = len(crops)
+    cols = min(n, 8)
+    rows = -(-n // cols)
+    fig = Figure(figsize=(2.0 * cols, 2.1 * rows))
+    FigureCanvasAgg(fig)
+    size = crops.shape[1]
+    for i in range(n):
+        ax = fig.add_subplot(rows, cols, i + 1)
+        ax.imshow(crops[i], extent=(0, size, size, 0))
+        plot_skeleton_2d(ax, gt[i], color="white", linestyle="--", alpha=0.8)
+        plot_skeleton_2d(ax, pred[i])
+        ax.set_aspect("equal", adjustable="box")  # the crop's frame, not the poses' limits
+        ax.set_xlim(0, size)
+        ax.set_ylim(size, 0)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle("RegNet: predicted 2D (coloured) vs ground truth (white dashed)")
+    fig.savefig(path, dpi=80)

@@ -137,9 +137,10 @@ def test_missing_bundle_is_one_clear_error(tmp_path, monkeypatch):
 
 
 @needs_bundle
-def test_the_wheel_carries_the_bundled_model(tmp_path):
+def test_the_wheel_carries_the_bundled_model_and_the_commands(tmp_path):
     """Build the wheel, install it into a fresh venv outside the checkout (dependencies taken
-    from this environment), and lift there with the bundled model."""
+    from this environment), lift there with the bundled model, and run its console script
+    (`epoch-jax`, with the configs it carries)."""
     wheels = tmp_path / "wheels"
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", wheels, ROOT],
@@ -150,7 +151,8 @@ def test_the_wheel_carries_the_bundled_model(tmp_path):
     venv.create(env_dir, with_pip=False)
     site = next(env_dir.glob("lib/python*/site-packages"))
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", site, wheel],
+        [sys.executable, "-m", "pip", "--python", env_dir / "bin" / "python", "install",
+         "--no-deps", "-q", wheel],
         check=True, capture_output=True,
     )  # fmt: skip
     # The dependencies (jax, flax, ...) from this environment, after the wheel's own files.
@@ -177,3 +179,19 @@ def test_the_wheel_carries_the_bundled_model(tmp_path):
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.startswith("ok")
+
+    def command(*args):
+        return subprocess.run(
+            [env_dir / "bin" / "epoch-jax", *args],
+            capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300,
+        )  # fmt: skip
+
+    for sub in ("train", "evaluate", "demo", "lift-video", "export"):
+        res = command(sub, "--help")
+        assert res.returncode == 0 and f"usage: epoch-jax {sub}" in res.stdout, res.stderr
+    # The model's default config comes from the wheel: a misspelt field of it is refused.
+    res = command("train", "--model=liftnet", "--config.train.stepz=1")
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "config.train has no field 'stepz'; Did you mean \"steps\"" in res.stderr
+    res = command("evaluate", "--dataset=h36m", f"--config.data.path={tmp_path / 'none'}")
+    assert res.returncode == 2 and "Dataset not found" in res.stderr, res.stderr[-2000:]

@@ -102,8 +102,10 @@ F_REF_PX = 1000.0
 MEAN_BONE_PER_ROOT_HEAD = 0.377
 DEFAULT_BONE_LENGTH_MM = MEAN_BONE_PER_ROOT_HEAD * skeleton.MEAN_ROOT_HEAD_MM
 
-# `1 + sigma o_j` is kept above this fraction (smoothly) so no joint reaches the camera.
-_MIN_REL_DEPTH = 0.1
+# `1 + sigma o_j` (a joint's depth / the root's, in the network's own lift) is kept above this
+# (smoothly) so that no joint reaches the camera. Not `cycle.MIN_REL_DEPTH`, the cycle's
+# threshold for a rotated view's joints.
+_LIFT_DEPTH_RATIO_FLOOR = 0.1
 # Bound of the depth offsets o_j (module docstring, "Depth parametrisation").
 DEFAULT_MAX_DEPTH_OFFSET = 8.0
 _EPS = 1e-6
@@ -265,7 +267,7 @@ def depths_from_outputs(
     if max_depth_offset > 0.0:
         o = max_depth_offset * jnp.tanh(outputs / max_depth_offset)
     o = o.at[..., skeleton.ROOT].set(0.0)
-    rel = _soft_floor(1.0 + sigma[..., None] * o, _MIN_REL_DEPTH)  # depth / root depth
+    rel = _soft_floor(1.0 + sigma[..., None] * o, _LIFT_DEPTH_RATIO_FLOOR)  # depth / root depth
     if depth_factor is not None and camera_model == "full":
         # Viewing-frame depth ratios -> camera-frame ones (the weak camera's lateral offsets
         # use the root depth alone, so its depths stay as the network gives them).

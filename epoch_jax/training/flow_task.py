@@ -37,7 +37,7 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import flows, losses, padded_batches, run_files, skeleton
+from epoch_jax import flows, losses, padded_batches, run_files, skeleton, viz
 from epoch_jax.data import pipeline
 from epoch_jax.errors import ConfigError
 from epoch_jax.training import loop
@@ -234,33 +234,8 @@ class FlowTask:
             summary["val_nll"] = float(np.mean(clean))
             summary["val_scaled_nll_mean"] = float(np.mean((clean - prior["low"]) / prior["span"]))
         (workdir / SUMMARY_JSON).write_text(json.dumps(summary, indent=2) + "\n")
-        plot_samples(workdir / SAMPLES_PNG, sampled, real)
+        viz.flow_samples_png(workdir / SAMPLES_PNG, sampled, real)
         _log.info("flow prior written to %s: %s", workdir / flows.PRIOR_FILENAME, summary)
-
-
-def plot_samples(path, sampled: np.ndarray, real: np.ndarray) -> None:
-    """PNG of normalised 2D poses: sampled (top row) and real (bottom row), (n, 17, 2) each."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from epoch_jax import viz
-
-    n = max(len(sampled), len(real))
-    fig = Figure(figsize=(1.6 * n, 3.6))
-    FigureCanvasAgg(fig)
-    for row, (poses, title) in enumerate(((sampled, "sampled"), (real, "real"))):
-        for i, pose in enumerate(poses):
-            ax = fig.add_subplot(2, n, row * n + i + 1)
-            viz.plot_skeleton_2d(ax, pose)
-            ax.set_aspect("equal", adjustable="box")  # fixed limits: the same scale everywhere
-            ax.set_xlim(-2.5, 2.5)
-            ax.set_ylim(2.5, -2.5)  # image coordinates: v grows downwards
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if i == 0:
-                ax.set_ylabel(title)
-    fig.suptitle("Glow 2D pose prior: samples (T = 1) vs real normalised poses")
-    fig.savefig(path, dpi=80)
 
 
 def quick_flow_prior(x2d: np.ndarray, key: jax.Array, fc: ml_collections.ConfigDict) -> dict:

@@ -64,6 +64,7 @@ from epoch_jax import (
     precision,
     regnet_inputs,
     skeleton,
+    viz,
 )
 from epoch_jax.camera import Camera
 from epoch_jax.data import pipeline
@@ -464,8 +465,6 @@ class LiftNetTask:
     def finalize(self, state, workdir, config, train, val) -> None:
         """Write `liftnet_lifted.png`: a few lifted poses (2D input, 3D front and side views,
         the ground truth dashed) from the validation set (the training set without one)."""
-        from epoch_jax import viz
-
         data = val if val is not None else train
         n = data["x2d"].shape[0]
         pick = np.linspace(0, n - 1, min(_NUM_PNG_ROWS, n)).astype(int)

@@ -105,7 +105,9 @@ def fit(
     # process 0 writes.
     if is_main:
         workdir.mkdir(parents=True, exist_ok=True)
-    write_run_config(workdir, task.name, config, write=is_main)
+    # Refuse another model's run before any work; config.json is written once the task has
+    # prepared (its config may then name the run's own artefacts, e.g. the stand-in prior).
+    write_run_config(workdir, task.name, config, write=False)
     _info(
         "training %s in %s (compute dtype %s) on %s, config.parallel.num_devices=%d",
         task.name,
@@ -242,6 +244,7 @@ def _prepare(task: Task, config, workdir: Path, key, train, is_main: bool):
     prepares; the others then read what it wrote."""
     prepare = getattr(task, "prepare", None)
     if prepare is None:
+        write_run_config(workdir, task.name, config, write=is_main)
         return config
     if is_main:
         config = prepare(config, workdir, key, train)

@@ -17,6 +17,9 @@ import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
 METRICS_FILE = "metrics.jsonl"
 LOSS_CURVES_FILE = "loss_curves.png"
 # Keys the loop writes into every train record; a task's metric may not use them.
@@ -102,9 +105,6 @@ def _json_value(key, v):
 def plot_loss_curves(records: Iterable[Mapping], path: str | os.PathLike) -> None:
     """Every train loss term and every val metric vs step, one panel each, to a PNG."""
     # The object-oriented Agg API, not pyplot: no global backend switch, no open figures.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     records = list(records)
     panels: dict[str, tuple[list, list]] = {}
     for r in records:

@@ -56,7 +56,18 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, flows, imaging, losses, metrics, padded_batches, rle, skeleton
+from epoch_jax import (
+    camera,
+    cycle,
+    flows,
+    imaging,
+    losses,
+    metrics,
+    padded_batches,
+    rle,
+    skeleton,
+    viz,
+)
 from epoch_jax.data import pipeline
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet, resnet
@@ -368,7 +379,7 @@ class RegNetTask:
                 model, settings, state, subset, self.eval_batch_size(config, data)
             )
             gt = imaging.full_to_crop_px(subset["x2d"], subset["box"], settings.crop_size)
-            plot_predictions(
+            viz.crop_predictions_png(
                 workdir / PREDICTIONS_PNG, np.asarray(subset["image"]), gt, pred["pred_crop_px"]
             )
         _log.info("RegNet summary written to %s: %s", workdir / SUMMARY_JSON, summary)
@@ -381,30 +392,3 @@ def _check_crops(data: dict, crop_size: int, split: str) -> None:
             f"data[{split!r}]['image']: expected (N, {crop_size}, {crop_size}, 3) crops "
             f"(config.data.crop_size), got {shape}"
         )
-
-
-def plot_predictions(path, crops: np.ndarray, gt: np.ndarray, pred: np.ndarray) -> None:
-    """PNG of crops with the ground-truth (white, dashed) and predicted 2D poses, crop px."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from epoch_jax import viz
-
-    n = len(crops)
-    cols = min(n, 8)
-    rows = -(-n // cols)
-    fig = Figure(figsize=(2.0 * cols, 2.1 * rows))
-    FigureCanvasAgg(fig)
-    size = crops.shape[1]
-    for i in range(n):
-        ax = fig.add_subplot(rows, cols, i + 1)
-        ax.imshow(crops[i], extent=(0, size, size, 0))
-        viz.plot_skeleton_2d(ax, gt[i], color="white", linestyle="--", alpha=0.8)
-        viz.plot_skeleton_2d(ax, pred[i])
-        ax.set_aspect("equal", adjustable="box")  # the crop's frame, not the poses' limits
-        ax.set_xlim(0, size)
-        ax.set_ylim(size, 0)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.suptitle("RegNet: predicted 2D (coloured) vs ground truth (white dashed)")
-    fig.savefig(path, dpi=80)
