@@ -152,7 +152,7 @@ def train_cmu(args, config) -> dict:
     shuffle = np.random.default_rng(4)
     scrambled = np.stack([p[shuffle.permutation(skeleton.NUM_JOINTS)] for p in val["x2d"]])
     val_scaled = flows.scaled_nll(prior["params"], val_in, prior["low"], prior["span"])
-    scr_scaled = flows.nf_loss(prior, scrambled)
+    scr_scaled = flows.nf_loss(scrambled, prior)
     return {
         "cmu_render": "data.pipeline.make_lifting_data(name='mocap', rig='random')",
         "cmu_views": {"train": args.views_train, "val": args.views_val},

@@ -39,7 +39,7 @@ def view_curve(prior: dict, y3d, cam, angles_deg: np.ndarray) -> np.ndarray:
     @jax.jit
     def at(angle):
         turned = camera.rotate_about_vertical(y3d, jnp.full(y3d.shape[:-2], angle))
-        return jnp.mean(flows.nf_loss(prior, camera.project(turned, cam)))
+        return jnp.mean(flows.nf_loss(camera.project(turned, cam), prior))
 
     return np.array([float(at(np.deg2rad(a))) for a in angles_deg])
 

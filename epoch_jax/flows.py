@@ -515,7 +515,7 @@ def scaled_nll(params: Params, x: jax.Array, low, span) -> jax.Array:
     return (-log_prob(params, x) - low) / span
 
 
-def nf_loss(prior: Mapping[str, Any], x2d: jax.Array) -> jax.Array:
+def nf_loss(x2d: jax.Array, prior: Mapping[str, Any]) -> jax.Array:
     """The NF loss of (..., J, 2) poses in any unit under a frozen prior: (...) per pose.
 
     `prior` is a dict ``{"params", "low", "span", "config"}`` (`make_prior`, `load_prior`).

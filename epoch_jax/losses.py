@@ -193,7 +193,7 @@ def nf_loss(
     `flows.load_prior`); the flow parameters get no gradient, the poses do.
     """
     x2d = _check("x2d", x2d, 2)
-    return _pose_mean(flows.nf_loss(flow_prior, x2d.astype(jnp.float32)), weights)
+    return _pose_mean(flows.nf_loss(x2d.astype(jnp.float32), flow_prior), weights)
 
 
 # ----------------------------------------------------------------------------- priors

@@ -6,16 +6,13 @@ is a consistency check (frames, shapes, the same numbers through two paths), whi
 untrained network serves as well as a trained one.
 """
 
-import importlib.util
 import io
 import json
-import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
-from absl import flags
 from test_end_to_end import get_config, make_runs
 
 from epoch_jax import camera, end_to_end, losses, regnet_inputs, run_files
@@ -111,16 +108,14 @@ def test_liftnet_rejects_an_unknown_input():
 # ----------------------------------------------------------------------------- evaluate.py
 @pytest.fixture(scope="module")
 def cli():
-    spec = importlib.util.spec_from_file_location("evaluate_cli_epoch", REPO / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+    """The command behind evaluate.py."""
+    from epoch_jax.commands import evaluate
+
+    return evaluate
 
 
 def _evaluate(cli, *argv) -> dict:
-    args = cli.parse_flags(["evaluate.py", *argv, "--noprogress"], flags.FlagValues())
+    args = cli.parse_args([*argv, "--noprogress"])
     paths = command.run(args, out=io.StringIO())
     return json.loads(Path(paths["json"]).read_text())
 

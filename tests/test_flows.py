@@ -334,11 +334,11 @@ def test_nf_loss_gradients_reach_the_poses_only_and_are_finite(params):
     @jax.jit
     def compute(params, x2d):
         def total(p, v):
-            return jnp.sum(flows.nf_loss({**prior, "params": p}, v))
+            return jnp.sum(flows.nf_loss(v, {**prior, "params": p}))
 
         grads = jax.grad(total, argnums=(0, 1), allow_int=True)(params, x2d)
         expected = (-flows.pose_log_prob(params, x2d) + 10.0) / 40.0
-        return flows.nf_loss({**prior, "params": params}, x2d), expected, grads
+        return flows.nf_loss(x2d, {**prior, "params": params}), expected, grads
 
     loss, expected, (g_params, g_x) = compute(params, x2d)
     floats = [g for g in jax.tree.leaves(g_params) if g.dtype != jax.dtypes.float0]
@@ -402,9 +402,9 @@ def trained():
     @jax.jit
     def evaluate(prior, untrained):
         return {
-            "real": flows.nf_loss(prior, real),
-            "scrambled": flows.nf_loss(prior, scrambled),
-            "train": flows.nf_loss(prior, x2d_train),
+            "real": flows.nf_loss(real, prior),
+            "scrambled": flows.nf_loss(scrambled, prior),
+            "train": flows.nf_loss(x2d_train, prior),
             "log_prob": flows.pose_log_prob(prior["params"], real),
             "log_prob_untrained": flows.pose_log_prob(untrained, real),
         }

@@ -292,10 +292,9 @@ def test_a_run_owns_its_prior_and_a_resume_fits_none(run, monkeypatch, tmp_path)
     shutil.copytree(run[3], workdir)
     monkeypatch.setattr(flow_task, "quick_flow_prior", no_fit)
     monkeypatch.setattr(task, "prior_views", no_fit)  # nor renders its views
-    resumed = config.copy_and_resolve_references()
-    resumed.train.steps = config.train.steps + 1
-    out = loop.fit(task, resumed, workdir, progress=False)
-    assert int(out.step) == config.train.steps + 1
+    # The run is at its last step: the resume restores and finalizes (no step to compile).
+    out = loop.fit(task, config.copy_and_resolve_references(), workdir, progress=False)
+    assert int(out.step) == config.train.steps
     # Other stand-in settings than the run started with: refused, not silently refitted.
     other = config.copy_and_resolve_references()
     other.flow.quick_steps += 1

@@ -218,7 +218,7 @@ def test_nf_loss_is_the_scaled_nll_of_the_normalised_pose(flow_prior):
     def run(x2d):
         return (
             losses.nf_loss(x2d, flow_prior),
-            flows.nf_loss(flow_prior, x2d), flows.pose_log_prob(flow_prior["params"], x2d),
+            flows.nf_loss(x2d, flow_prior), flows.pose_log_prob(flow_prior["params"], x2d),
             losses.nf_loss(0.01 * x2d + 3.0, flow_prior),
         )  # fmt: skip
 

@@ -335,6 +335,12 @@ def prepare_prior(
     return config
 
 
+def is_standin(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> bool:
+    """Whether `config.flow.workdir` names the run's own stand-in (`prepare_prior`)."""
+    fc = config.flow
+    return bool(fc.workdir) and Path(fc.workdir) == Path(workdir).resolve() / STANDIN_DIR
+
+
 class NoFlowPriorWarning(UserWarning):
     """A model trains with a quick stand-in instead of a flow run's prior."""
 

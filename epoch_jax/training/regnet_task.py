@@ -73,6 +73,7 @@ from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet, resnet
 from epoch_jax.training.flow_task import (  # noqa: F401 (NoFlowPriorWarning: re-exported)
     NoFlowPriorWarning,
+    is_standin,
     make_optimizer,
     prepare_prior,
     prior_for,
@@ -367,8 +368,11 @@ class RegNetTask:
             "mu_h_crop_px": settings.mu_h,
             "crop_size": settings.crop_size,
             "encoder_weights": config.encoder.weights_path or "random init",
-            "flow_prior": config.flow.workdir
-            or ("quick stand-in" if state.extra["flow_prior"] is not None else "none"),
+            "flow_prior": (
+                "quick stand-in"
+                if is_standin(config, workdir)
+                else config.flow.workdir or ("none" if state.extra["flow_prior"] is None else "?")
+            ),
         }
         (workdir / SUMMARY_JSON).write_text(json.dumps(summary, indent=2) + "\n")
         n = min(int(config.regnet.num_predictions_png), len(data["x2d"]))
