@@ -176,10 +176,7 @@ def lift_throughput(step, state, batch, n: int, dtype: str = "float32") -> dict:
     model, _ = step.args
     params = inference.LiftNetParams(
         state.params,
-        {
-            **{k: getattr(model, k) for k in inference.MODEL_FIELDS},
-            "camera_model": model.camera_model,
-        },
+        {k: getattr(model, k) for k in liftnet.MODEL_ARGS},
     )
     if dtype != "float32":
         params = _inference_dtype_module().liftnet_params(params, dtype)

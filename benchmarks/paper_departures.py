@@ -63,7 +63,7 @@ _SINGLE = {
     "scale_free": ("1. scale: root depth from the network", {"model.scale": "free"}),
     "second_root_estimate": (
         "1. second lift re-estimates its root depth",
-        {"model.second_lift_root": "estimate"},
+        {"cycle.second_lift_root": "estimate"},
     ),
     "l2d_px": ("2. L2D in pixels", {"loss.l2d_unit": "px"}),
     "limbs_paper": ("2. L_limbs as eq. 3 (segment vectors, no knee flip)", {"loss.limbs": "paper"}),

@@ -31,17 +31,18 @@
 Every preset but "paper" uses the invariant camera input (`model.camera_input`) and a prior
 in the viewing frame (`flow.frame`).
 
-Ablations are overrides: `--config.camera_model=weak` (the W row), `--config.loss.w_nf=0`
-(and every other `loss.w_*`), the supervised baseline `--config.supervision=full`, and each
-paper formulation (`model.scale`, `model.second_lift_root`, `loss.l2d_unit`, `loss.limbs`,
-`model.camera_input`, `loss.bone_prior`, `data.camera_noise`; benchmarks/paper_departures.py).
+Ablations are overrides: `--config.model.camera_model=weak` (the W row),
+`--config.loss.w_nf=0` (and every other `loss.w_*`), the supervised baseline
+`--config.supervision=full`, and each paper formulation (`model.scale`,
+`cycle.second_lift_root`, `loss.l2d_unit`, `loss.limbs`, `model.camera_input`,
+`loss.bone_prior`, `data.camera_noise`; benchmarks/paper_departures.py).
 """
 
 from __future__ import annotations
 
 import ml_collections
 
-from epoch_jax import cycle, flows, losses
+from epoch_jax import cycle, flows, losses, skeleton
 from epoch_jax.data import pipeline
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
@@ -64,7 +65,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.seed = 0
     config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (epoch_jax/precision.py)
-    config.camera_model = "full"  # "full" perspective or "weak" (the ablation's W row)
     config.supervision = "none"  # "none" (the method) or "full" (the supervised baseline)
 
     # ------------------------------------------------------------------ data
@@ -99,10 +99,15 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # plausible level) are off by default, as in the paper presets.
 
     # ------------------------------------------------------------------ model
+    # Exactly `models/liftnet.LiftNet`'s constructor arguments but the dtype
+    # (`liftnet.MODEL_ARGS`; `liftnet.model_spec` reads them): the run's config.json and the
+    # bundle's model.json store this block, and the readers rebuild the network from it.
     config.model = ml_collections.ConfigDict()
     config.model.dim_l = 512  # the paper gives none; Martinez, ElePose and the reference: 1024
     config.model.num_blocks = 3  # paper: 3 residual blocks
+    config.model.num_joints = skeleton.NUM_JOINTS  # H36M-17
     config.model.negative_slope = 0.01
+    config.model.camera_model = "full"  # "full" perspective or "weak" (the ablation's W row)
     config.model.bone_length_mm = _SYNTHETIC_BONE_MM
     config.model.scale_correction = 0.0  # learned log-size bound; 0 unsupervised (liftnet.py)
     # "invariant": rays in the upright frame looking at the root + gravity (any camera, any
@@ -112,13 +117,13 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # "bone": a first lift's size from the population bone length; "free": the paper's root
     # depth from the network (models/liftnet.py, "Scale").
     config.model.scale = "bone"
-    # "first": the cycle's second lift is given the first lift's root depth; "estimate": it
-    # re-estimates it, as the paper's Algorithm 1 (cycle.py).
-    config.model.second_lift_root = "first"
 
     config.cycle = ml_collections.ConfigDict()
     # Rotation about the vertical: the paper's range for RegNet's rotated view (cycle.py).
     config.cycle.angle_range_deg = cycle.ANGLE_RANGE_DEG
+    # "first": the cycle's second lift is given the first lift's root depth; "estimate": it
+    # re-estimates it, as the paper's Algorithm 1 (cycle.py).
+    config.cycle.second_lift_root = "first"
 
     # ------------------------------------------------------------------ losses
     # Weights of the supplementary: lambda = 10 on L2D and L_bone, 0.1 on L_limbs.
@@ -189,7 +194,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.model.bone_length_mm = liftnet.DEFAULT_BONE_LENGTH_MM
         config.model.camera_input = "paper"  # the raw [R|t], f, c, s of the paper
         config.model.scale = "free"  # Sec. 3.2: the network outputs every depth
-        config.model.second_lift_root = "estimate"  # Algorithm 1, step 4
+        config.cycle.second_lift_root = "estimate"  # Algorithm 1, step 4
         config.loss.limbs = "paper"  # eq. 3 as written
         config.flow.frame = "image"
         config.loss.bone_prior = "h36m"

@@ -27,28 +27,12 @@ from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
 from epoch_jax.run_files import restore_run
 
-# The LiftNet attributes a run's config fixes (besides the compute dtype).
-MODEL_FIELDS = (
-    "dim_l",
-    "num_blocks",
-    "negative_slope",
-    "bone_length_mm",
-    "scale_correction",
-    "camera_input",
-    "max_depth_offset",
-    "scale",
-)
-# Fields that runs written before they existed lack, with the value those runs used (runs
-# before the invariant camera input fed the raw [R|t], with unbounded depth offsets, and all
-# scaled their first lift by the bone length).
-_LEGACY_MODEL_FIELDS = {"camera_input": "paper", "max_depth_offset": 0.0, "scale": "bone"}
-
 
 @jax.tree_util.register_pytree_node_class
 class LiftNetParams:
     """LiftNet's parameters (`variables`, the Flax `params` collection) and its static config.
 
-    `model_config`: `LiftNet` keyword arguments (`MODEL_FIELDS` and `camera_model`).
+    `model_config`: `LiftNet` keyword arguments but the dtype (`liftnet.model_spec`).
     """
 
     __slots__ = ("model_config", "variables")
@@ -126,22 +110,6 @@ def _check_values(x2d, cam) -> None:
             )
 
 
-def model_config_from_run(config: dict) -> dict:
-    """`LiftNet` keyword arguments from a run's resolved config (`config.json`'s "config")."""
-    try:
-        model = config["model"]
-        legacy = {k: v for k, v in _LEGACY_MODEL_FIELDS.items() if k not in model}
-        kwargs = {k: legacy[k] if k in legacy else model[k] for k in MODEL_FIELDS}
-        kwargs["camera_model"] = config["camera_model"]
-    except (KeyError, TypeError) as err:
-        raise ConfigError(f"run config: not a LiftNet config (missing {err})") from None
-    kwargs["camera_input"], kwargs["scale"] = str(kwargs["camera_input"]), str(kwargs["scale"])
-    kwargs["dim_l"], kwargs["num_blocks"] = int(kwargs["dim_l"]), int(kwargs["num_blocks"])
-    for k in ("negative_slope", "bone_length_mm", "scale_correction", "max_depth_offset"):
-        kwargs[k] = float(kwargs[k])
-    return kwargs
-
-
 def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = None):
     """The parameters of a LiftNet training run, or of the bundled model.
 
@@ -167,7 +135,7 @@ def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = No
     # Target-less (the optimizer and the flow prior, whose structure depends on the run, are
     # read but not needed), checksum-verified, falling back from a corrupt newest step.
     run, loaded = restore_run(workdir, "liftnet", step)
-    model_config = model_config_from_run(run.get("config", {}))
+    model_config = liftnet.model_spec(run.get("config", {}))
     step, restored = loaded.step, loaded.state
     variables = jax.tree.map(jnp.asarray, restored["params"])
     params = LiftNetParams(variables, model_config)
@@ -181,12 +149,9 @@ def _bundled() -> tuple[LiftNetParams, dict]:
     raw, manifest = pretrained.cached_liftnet()
     path = pretrained.BUNDLE_DIR / pretrained.MODEL_JSON
     try:
-        model_config = model_config_from_run(
-            {
-                "model": manifest["model_config"],
-                "camera_model": manifest["model_config"]["camera_model"],
-            }
-        )
+        # The manifest's "model_config" is the run's `config.model` (older bundles: without
+        # the fields that `model_spec` fills in).
+        model_config = liftnet.model_spec({"model": manifest["model_config"]})
     except (KeyError, TypeError, ValueError) as err:
         raise pretrained.PretrainedModelError(path, "model_config", str(err)) from None
     params = LiftNetParams(jax.tree.map(jnp.asarray, raw), model_config)

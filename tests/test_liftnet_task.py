@@ -39,7 +39,7 @@ def run(tmp_path_factory):
 def test_config_fields():
     config = get_config()
     assert config.train.batch_size == 256 and config.dtype == "auto"
-    assert config.camera_model == "full" and config.supervision == "none"
+    assert config.model.camera_model == "full" and config.supervision == "none"
     assert config.optim.weight_decay == 1e-5 and config.flow.workdir == ""
     # The paper's model, optimizer and weights (supplementary): lambda = 10 on L2D and
     # L_bone, 0.1 on L_limbs, 1 elsewhere, but w_nf = 10, without which it does not train
@@ -53,7 +53,7 @@ def test_config_fields():
     assert paper.data.name == "h36m" and paper.flow.workdir and paper.loss.bone_prior == "h36m"
     # The paper's formulations (issue 20; BENCHMARKS.md, "Which departures from the paper
     # matter"), and the defaults that depart from them.
-    formulation = ("model.camera_input", "model.scale", "model.second_lift_root",
+    formulation = ("model.camera_input", "model.scale", "cycle.second_lift_root",
                    "loss.l2d_unit", "loss.limbs", "flow.frame")  # fmt: skip
     pick = lambda c: tuple(c[f.split(".")[0]][f.split(".")[1]] for f in formulation)
     assert pick(paper) == ("paper", "free", "estimate", "pose", "paper", "image")
@@ -132,7 +132,7 @@ def test_step_variants_trace_once(run):
     finite steps, the supervised loss alone, and the step traces once."""
     _, _, _, _, data = run
     config = get_config("tiny")
-    config.camera_model = "weak"
+    config.model.camera_model = "weak"
     config.supervision = "full"
     config.flow.quick_steps = 0
     config.loss.w_nf = 0.0
@@ -199,14 +199,14 @@ def test_settings_errors():
     with pytest.raises(ValueError, match="supervision"):
         liftnet_task.settings_from_config(config)
     config = get_config("tiny")
-    config.camera_model = "ortho"
+    config.model.camera_model = "ortho"
     with pytest.raises(ValueError, match="camera_model"):
         liftnet_task.settings_from_config(config)
     config = get_config("tiny")
     config.loss.bone_prior = "cmu"
     with pytest.raises(ValueError, match="bone_prior"):
         liftnet_task.settings_from_config(config)
-    for field, bad in (("model.second_lift_root", "guess"), ("loss.l2d_unit", "mm"),
+    for field, bad in (("cycle.second_lift_root", "guess"), ("loss.l2d_unit", "mm"),
                        ("loss.limbs", "cosine")):  # fmt: skip
         config = get_config("tiny")
         block, name = field.split(".")
@@ -222,7 +222,7 @@ def test_paper_formulations_train(run):
     _, _, _, _, data = run
     config = get_config("tiny")
     config.model.scale = "free"
-    config.model.second_lift_root = "estimate"
+    config.cycle.second_lift_root = "estimate"
     config.model.camera_input = "paper"
     config.loss.l2d_unit = "px"
     config.loss.limbs = "paper"

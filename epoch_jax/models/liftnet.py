@@ -82,6 +82,8 @@ Algorithm 1 does (step 4 lifts x_hat_r like any input).
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 import flax.linen as nn
@@ -90,6 +92,7 @@ import jax.numpy as jnp
 
 from epoch_jax import camera, losses, normalization, skeleton
 from epoch_jax.camera import Camera
+from epoch_jax.errors import ConfigError
 
 # Focal-length unit of the log-focal input: Human3.6M's cameras have f ~ 1145 px
 # (../shared/reference/dataset-formats.md §2.2), so log(f / 1000) is ~0.1 for them.
@@ -425,3 +428,69 @@ def init(model: LiftNet, key: jax.Array, batch: int = 1):
     x2d = jnp.broadcast_to(spread, (batch, model.num_joints, 2))
     cam = Camera(jnp.ones((batch, 2)), jnp.zeros((batch, 2)), jnp.eye(3), jnp.zeros(3))
     return jax.jit(model.init)(key, x2d, cam)  # jitted: eager init dispatches ~100 small ops
+
+
+# `LiftNet`'s constructor arguments that a config's `model` block holds: every field but the
+# compute dtype (a property of the machine, `config.dtype`) and Flax's own `parent` / `name`.
+MODEL_ARGS = tuple(
+    f.name
+    for f in dataclasses.fields(LiftNet)
+    if f.init and f.name not in ("dtype", "parent", "name")
+)
+# Fields that runs (and the bundle) written before they existed lack, with the value those
+# runs were trained with: runs before the invariant camera input fed the raw [R|t] with
+# unbounded depth offsets, all scaled their first lift by the bone length, and all had 17
+# joints.
+_LEGACY_ARGS = {
+    "camera_input": "paper",
+    "max_depth_offset": 0.0,
+    "scale": "bone",
+    "num_joints": skeleton.NUM_JOINTS,
+}
+# Options that older configs kept in `model` but that belong to the cycle
+# (`config.cycle.second_lift_root`, `cycle.run_cycle`): not the network's.
+_MOVED_OUT = ("second_lift_root",)
+
+
+def model_spec(config: Any) -> dict:
+    """`LiftNet` keyword arguments (`MODEL_ARGS`, all but dtype) of a LiftNet config.
+
+    `config`: a config (`ml_collections.ConfigDict` or dict, `configs/liftnet.py`), a run's
+    `config.json` (`{"model": "liftnet", "config": ...}`) or its "config", or a bundle's
+    `{"model": model.json's "model_config"}`. The one place where older formats are migrated
+    at read time: `camera_model` at the config's top level (before it moved into `model`),
+    `model.second_lift_root` (now `cycle.second_lift_root`, dropped here) and the fields of
+    `_LEGACY_ARGS` that runs written before them lack (filled with what those runs used).
+    Values are cast to the fields' types (JSON has no int / float distinction).
+
+    Raises:
+      ConfigError: no `model` block, an unknown field in it, or no `camera_model`.
+    """
+    if hasattr(config, "to_dict"):
+        config = config.to_dict()
+    if not isinstance(config, Mapping):
+        raise ConfigError(f"config: expected a LiftNet config, got {type(config).__name__}")
+    if not isinstance(config.get("model"), Mapping) and isinstance(config.get("config"), Mapping):
+        config = config["config"]  # a run's config.json: {"model": "liftnet", "config": {...}}
+    model = config.get("model")
+    if not isinstance(model, Mapping):
+        raise ConfigError(
+            f"config.model: expected the LiftNet fields {MODEL_ARGS}, got {model!r:.80}"
+        )
+    spec = {k: v for k, v in model.items() if k not in _MOVED_OUT}
+    if "camera_model" not in spec and "camera_model" in config:
+        spec["camera_model"] = config["camera_model"]  # before it moved into `model`
+    for k, v in _LEGACY_ARGS.items():
+        spec.setdefault(k, v)
+    unknown = sorted(set(spec) - set(MODEL_ARGS))
+    missing = [k for k in MODEL_ARGS if k not in spec]
+    if unknown or missing:
+        raise ConfigError(
+            f"config.model: expected the LiftNet fields {MODEL_ARGS}; "
+            f"unknown {unknown}, missing {missing}"
+        )
+    defaults = {f.name: f.default for f in dataclasses.fields(LiftNet)}
+    try:
+        return {k: type(defaults[k])(spec[k]) for k in MODEL_ARGS}
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"config.model: a field of the wrong type ({err})") from None

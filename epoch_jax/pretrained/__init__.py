@@ -132,7 +132,8 @@ def write_bundle(
 
     Args:
       params: LiftNet's Flax `params` collection (nested dicts of arrays).
-      model_config: `LiftNet` keyword arguments (`inference.MODEL_FIELDS`, `camera_model`).
+      model_config: `LiftNet` keyword arguments but the dtype (`liftnet.model_spec`: a
+        run's `config.model`).
       training: what to record of how the weights were made (command, commit, steps, data).
     Returns:
       the manifest.

@@ -7,12 +7,12 @@ cameras on its image set (`regnet_inputs`, the paper's "Pred" rows). The step re
 (`config.supervision = "full"`) and by the metrics.
 
 Step (`train_step`): one rotation angle per pose, U[`config.cycle.angle_range_deg`]; the cycle
-of `epoch_jax.cycle` with the camera model `config.camera_model` ('full' or 'weak', the
-ablation's W row); `losses.liftnet_loss` with the weights `config.loss.w_*` (each ablation row
-is a config). Unsupervised (`supervision = "none"`, the default) nothing but the 2D poses and
-the cameras enters the loss; `"full"` trains on `w_3d * supervised_loss(y_hat, y3d)` alone.
-Metrics: `loss`, every term, `grad_norm`, and the training batch's `mpjpe_mm` /
-`pa_mpjpe_mm` (monitoring only, no gradient).
+of `epoch_jax.cycle` with the camera model `config.model.camera_model` ('full' or 'weak', the
+ablation's W row) and `config.cycle.second_lift_root`; `losses.liftnet_loss` with the weights
+`config.loss.w_*` (each ablation row is a config). Unsupervised (`supervision = "none"`, the
+default) nothing but the 2D poses and the cameras enters the loss; `"full"` trains on
+`w_3d * supervised_loss(y_hat, y3d)` alone. Metrics: `loss`, every term, `grad_norm`, and the
+training batch's `mpjpe_mm` / `pa_mpjpe_mm` (monitoring only, no gradient).
 
 The NF prior (`config.flow`): `workdir` names a flow run (`python train.py --model=flow`) whose
 `flow_prior.npz` is loaded. With an empty workdir a stand-in flow is fitted in memory first
@@ -114,7 +114,8 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
         raise ConfigError(
             f"config.supervision: expected one of {SUPERVISIONS}, got {config.supervision!r}"
         )
-    camera.projection_fns(config.camera_model)  # validates the name
+    spec = liftnet.model_spec(config)
+    camera.projection_fns(spec["camera_model"])  # validates the name
     if config.loss.bone_prior not in BONE_PRIORS:
         raise ConfigError(
             f"config.loss.bone_prior: expected one of {BONE_PRIORS}, got {config.loss.bone_prior!r}"
@@ -137,20 +138,20 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
     if nz.joint_profile == "detector":
         joint_noise = tuple(float(v) for v in keypoints.detector_noise_profile())
     for name, value, allowed in (
-        ("model.second_lift_root", config.model.second_lift_root, cycle.SECOND_LIFT_ROOTS),
+        ("cycle.second_lift_root", config.cycle.second_lift_root, cycle.SECOND_LIFT_ROOTS),
         ("loss.l2d_unit", config.loss.l2d_unit, losses.L2D_UNITS),
         ("loss.limbs", config.loss.limbs, losses.LIMBS_FORMS),
     ):
         if value not in allowed:
             raise ConfigError(f"config.{name}: expected one of {allowed}, got {value!r}")
     return Settings(
-        config.camera_model,
+        spec["camera_model"],
         config.supervision == "full",
         weights,
         (low, high),
         noise,
         joint_noise,
-        config.model.second_lift_root,
+        config.cycle.second_lift_root,
         config.loss.l2d_unit,
         config.loss.limbs,
     )
@@ -218,20 +219,10 @@ def _swap_limbs(k_swap, k_limb, x2d: jax.Array, prob: float) -> jax.Array:
 
 
 def make_model(config: ml_collections.ConfigDict, dtype=None) -> liftnet.LiftNet:
-    """The LiftNet of a config (`dtype`: the compute dtype; default from `config.dtype`)."""
-    m = config.model
-    return liftnet.LiftNet(
-        dim_l=int(m.dim_l),
-        num_blocks=int(m.num_blocks),
-        dtype=precision.compute_dtype(config.dtype) if dtype is None else dtype,
-        negative_slope=float(m.negative_slope),
-        camera_model=config.camera_model,
-        bone_length_mm=float(m.bone_length_mm),
-        scale_correction=float(m.scale_correction),
-        camera_input=m.camera_input,
-        max_depth_offset=float(m.max_depth_offset),
-        scale=m.scale,
-    )
+    """The LiftNet of a config (`dtype`: the compute dtype; default from `config.dtype`):
+    `config.model` is its constructor arguments (`liftnet.model_spec`)."""
+    dtype = precision.compute_dtype(config.dtype) if dtype is None else dtype
+    return liftnet.LiftNet(**liftnet.model_spec(config), dtype=dtype)
 
 
 # ---------------------------------------------------------------------- the pure step
