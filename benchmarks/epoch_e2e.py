@@ -94,8 +94,8 @@ def build_params(encoder: str, dim_l: int, seed: int = 0) -> end_to_end.EpochPar
         "scale_correction": 0.0,
         "camera_model": "full",
     }
-    lift = inference.LiftNetParams(None, model_config)
-    lift.variables = liftnet.init(lift.model(), k_lift)["params"]
+    module = liftnet.LiftNet(**model_config)
+    lift = inference.LiftNetParams(module, liftnet.init(module, k_lift))
     return end_to_end.EpochParams(reg, lift)
 
 

@@ -1,13 +1,14 @@
 """bf16-compute views of the inference parameters, for the benchmarks (GPU figures).
 
-`inference.LiftNetParams.model()` and `end_to_end.RegNetParams.model()` build their networks in
+`inference.LiftNetParams.module` and `end_to_end.RegNetParams.model()` build their networks in
 float32 ("inference computes in float32 whatever the training's compute dtype was"), and the
 library has no other inference dtype. `with_compute_dtype` changes only that: the same fp32
 variables, the networks' compute dtype from `precision.compute_dtype` (the policy of
 training), so the bf16 parts are those of a bf16 training step: LiftNet's trunk and the ResNet
 encoder; LiftNet's head and depths, RegNet's pooled features and capsule decoder, the crop and
 the geometry stay float32. The views are pytrees like their parents (registered subclasses),
-so `inference.lift` and `end_to_end.estimate_jit` take them unchanged.
+so `inference.lift` and `end_to_end.estimate_jit` take them unchanged (LiftNet's: its
+`LoadedNetwork` with the module's dtype replaced).
 """
 
 from __future__ import annotations
@@ -15,17 +16,6 @@ from __future__ import annotations
 import jax
 
 from epoch_jax import end_to_end, inference, precision
-
-
-@jax.tree_util.register_pytree_node_class
-class LiftNetParamsAs(inference.LiftNetParams):
-    """`LiftNetParams` whose `model()` computes in `COMPUTE_DTYPE` (bfloat16)."""
-
-    __slots__ = ()
-    COMPUTE_DTYPE = "bfloat16"
-
-    def model(self):
-        return super().model().clone(dtype=precision.compute_dtype(self.COMPUTE_DTYPE))
 
 
 @jax.tree_util.register_pytree_node_class
@@ -43,7 +33,7 @@ def liftnet_params(params: inference.LiftNetParams, dtype: str) -> inference.Lif
     """`params` computing in `dtype` ('float32': as they are; 'bfloat16': the bf16 view)."""
     if precision.compute_dtype(dtype).name == "float32":
         return params
-    return LiftNetParamsAs(params.variables, params.model_config)
+    return params.replace(module=params.module.clone(dtype=precision.compute_dtype(dtype)))
 
 
 def regnet_params(params: end_to_end.RegNetParams, dtype: str) -> end_to_end.RegNetParams:

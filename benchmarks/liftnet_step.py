@@ -174,9 +174,8 @@ def lift_throughput(step, state, batch, n: int, dtype: str = "float32") -> dict:
     from epoch_jax import inference
 
     model, _ = step.args
-    params = inference.LiftNetParams(
-        state.params,
-        {k: getattr(model, k) for k in liftnet.MODEL_ARGS},
+    params = inference.liftnet_params(
+        state.params, {k: getattr(model, k) for k in liftnet.MODEL_ARGS}
     )
     if dtype != "float32":
         params = _inference_dtype_module().liftnet_params(params, dtype)

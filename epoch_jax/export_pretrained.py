@@ -61,7 +61,7 @@ def export(workdir: Path, out: Path, command: str = "") -> dict:
                 flows.save_prior(prior_file, prior)
         return pretrained.write_bundle(
             out,
-            params.variables,
+            params.variables["params"],  # the bundle stores the params collection
             {**meta["model_config"]},
             flow_prior_file=prior_file,
             training=training,

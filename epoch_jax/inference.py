@@ -3,8 +3,9 @@
 Without `params` / `workdir`, the LiftNet bundled with the package (`epoch_jax.pretrained`,
 read once). `load_liftnet(workdir)` reads a training run (`python train.py --model=liftnet
 --workdir=W`): the model config from `W/config.json` and the parameters of the newest
-checkpoint in `W/checkpoints/`. It returns a `LiftNetParams`, a pytree whose leaves are the
-network's arrays and whose static part is the model config, so `lift` is jit/vmap/grad-able
+checkpoint in `W/checkpoints/`. It returns a `LiftNetParams` (`models.loaded.LoadedNetwork`),
+a pytree whose leaves are the network's variables and whose static part is the float32
+`LiftNet`, so `lift` is jit/vmap/grad-able
 with the parameters as traced arguments (`jax.tree_util.Partial(lift_fn, params)` keeps them
 out of the compiled constants). Inference computes in float32 whatever the training's compute
 dtype was.
@@ -25,37 +26,18 @@ from epoch_jax import camera, pretrained
 from epoch_jax.camera import Camera
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
+from epoch_jax.models.loaded import LoadedNetwork
 from epoch_jax.run_files import restore_run
 
+# LiftNet's parameters as a reader returns them: the float32 `LiftNet` (static) and its
+# variables `{"params": ...}` (models/loaded.py, the one parameter pytree of a loaded network).
+LiftNetParams = LoadedNetwork
 
-@jax.tree_util.register_pytree_node_class
-class LiftNetParams:
-    """LiftNet's parameters (`variables`, the Flax `params` collection) and its static config.
 
-    `model_config`: `LiftNet` keyword arguments but the dtype (`liftnet.model_spec`).
-    """
-
-    __slots__ = ("model_config", "variables")
-
-    def __init__(self, variables: Any, model_config: dict):
-        self.variables = variables
-        self.model_config = dict(model_config)
-
-    def tree_flatten(self):
-        return (self.variables,), tuple(sorted(self.model_config.items()))
-
-    @classmethod
-    def tree_unflatten(cls, aux, children):
-        obj = object.__new__(cls)
-        obj.variables, obj.model_config = children[0], dict(aux)
-        return obj
-
-    def model(self) -> liftnet.LiftNet:
-        """The float32 `LiftNet` these parameters belong to."""
-        return liftnet.LiftNet(dtype=jnp.float32, **self.model_config)
-
-    def __repr__(self) -> str:
-        return f"LiftNetParams({self.model_config})"
+def liftnet_params(params: Any, model_config: dict) -> LoadedNetwork:
+    """The `LiftNetParams` of a `params` collection (nested dicts of arrays) and `LiftNet`
+    keyword arguments (`liftnet.model_spec`'s, or a subset with the module's defaults)."""
+    return LoadedNetwork(liftnet.LiftNet(**model_config, dtype=jnp.float32), {"params": params})
 
 
 def lift(x2d: jax.Array, cam: Camera, params: LiftNetParams | None = None) -> jax.Array:
@@ -74,7 +56,7 @@ def lift(x2d: jax.Array, cam: Camera, params: LiftNetParams | None = None) -> ja
     """
     if params is None:
         params = load_liftnet()[0]
-    if not isinstance(params, LiftNetParams):
+    if not (isinstance(params, LoadedNetwork) and isinstance(params.module, liftnet.LiftNet)):
         raise TypeError(
             f"params: expected the LiftNetParams of `load_liftnet`, got {type(params).__name__}"
         )
@@ -87,7 +69,7 @@ def _lift_jit(x2d, cam, params: LiftNetParams) -> jax.Array:
     # One compiled program instead of ~200 eagerly dispatched (and each compiled) ops: the
     # first call in a fresh process costs one compilation. Under an outer jit, vmap or grad it
     # is traced into the caller's program as usual.
-    return liftnet.lift(params.model(), {"params": params.variables}, x2d, cam)
+    return liftnet.lift(params.module, params.variables, x2d, cam)
 
 
 def _check_values(x2d, cam) -> None:
@@ -138,7 +120,7 @@ def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = No
     model_config = liftnet.model_spec(run.get("config", {}))
     step, restored = loaded.step, loaded.state
     variables = jax.tree.map(jnp.asarray, restored["params"])
-    params = LiftNetParams(variables, model_config)
+    params = liftnet_params(variables, model_config)
     _check_params(params, workdir)
     return params, {"step": int(step), "model_config": model_config, "workdir": str(workdir)}
 
@@ -154,7 +136,7 @@ def _bundled() -> tuple[LiftNetParams, dict]:
         model_config = liftnet.model_spec({"model": manifest["model_config"]})
     except (KeyError, TypeError, ValueError) as err:
         raise pretrained.PretrainedModelError(path, "model_config", str(err)) from None
-    params = LiftNetParams(jax.tree.map(jnp.asarray, raw), model_config)
+    params = liftnet_params(jax.tree.map(jnp.asarray, raw), model_config)
     try:
         _check_params(params, pretrained.BUNDLE_DIR)
     except ValueError as err:
@@ -169,7 +151,7 @@ def _bundled() -> tuple[LiftNetParams, dict]:
 
 
 def _check_params(params: LiftNetParams, workdir: Path) -> None:
-    expected = jax.eval_shape(lambda: liftnet.init(params.model(), jax.random.key(0)))["params"]
+    expected = jax.eval_shape(lambda: liftnet.init(params.module, jax.random.key(0)))
     got = jax.tree.map(lambda a: a.shape, params.variables)
     want = jax.tree.map(lambda a: a.shape, expected)
     if got != want:

@@ -996,7 +996,7 @@ def liftnet_params():
     )
     model = liftnet.LiftNet(camera_model="full", **config)
     variables = liftnet.init(model, jax.random.key(0))["params"]
-    return inference.LiftNetParams(variables, {**config, "camera_model": "full"})
+    return inference.liftnet_params(variables, {**config, "camera_model": "full"})
 
 
 def test_lift_rejects_bad_poses_and_params(liftnet_params):

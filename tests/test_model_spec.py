@@ -96,7 +96,7 @@ def test_an_old_format_run_loads_and_lifts(tmp_path):
     params, meta = inference.load_liftnet(tmp_path)
     assert meta["step"] == 7
     assert meta["model_config"] == liftnet.model_spec({"config": _OLD_FORMAT})
-    assert params.model() == model
+    assert params.module == model
     x2d = np.array(jnp.linspace(-40.0, 40.0, 34).reshape(17, 2) + 500.0, np.float32)
     f, c = np.full(2, 1000.0, np.float32), np.full(2, 500.0, np.float32)
     cam = Camera(f, c, np.eye(3, dtype=np.float32), np.array([0.0, 0.0, 4000.0], np.float32))

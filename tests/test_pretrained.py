@@ -103,7 +103,7 @@ def test_bundled_lift_without_params():
 
 def test_lift_bad_input_is_a_value_error(tmp_path, monkeypatch):
     params, _ = _small_bundle(tmp_path)
-    lp = inference.LiftNetParams(
+    lp = inference.liftnet_params(
         params, json.loads((tmp_path / "model.json").read_text())["model_config"]
     )
     y, cam = _scene()
