@@ -26,7 +26,6 @@ import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from epoch_jax import camera, inference, keypoints, pretrained
@@ -145,12 +144,6 @@ def load_lifter(workdir: str | None, flag: str = "--liftnet"):
     return params, {"workdir": None, **meta}
 
 
-@jax.jit
-def _lift_jit(params: inference.LiftNetParams, x2d, cam: Camera):
-    world = inference.lift(x2d, cam, params)
-    return world, camera.to_camera_frame(world, cam)
-
-
 def _padded_batches(n: int, batch: int):
     for start in range(0, n, batch):
         yield start, min(start + batch, n)
@@ -187,16 +180,9 @@ def lift_batched(
     x2d = np.asarray(x2d, np.float32)
     if not np.isfinite(x2d).all():
         raise ValueError("x2d: non-finite coordinates (drop the poses that cannot be placed)")
-    world, cam_frame = [], []
-    for a, b in _padded_batches(len(x2d), BATCH):
-        w, c = _lift_jit(params, _pad(x2d[a:b], BATCH), cam)
-        world.append(np.asarray(w)[: b - a])
-        cam_frame.append(np.asarray(c)[: b - a])
-        if progress is not None:
-            progress(b - a)
-    if not world:
-        return np.zeros((0, 17, 3), np.float32), np.zeros((0, 17, 3), np.float32)
-    return np.concatenate(world), np.concatenate(cam_frame)
+    world = inference.lift_batches(params, x2d, cam, BATCH, on_batch=progress)
+    cam_frame = np.asarray(camera.to_camera_frame(world, cam), np.float32)
+    return world, cam_frame
 
 
 # ----------------------------------------------------------------------------- records

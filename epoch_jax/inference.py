@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from epoch_jax import camera, pretrained
+from epoch_jax import camera, padded_batches, pretrained
 from epoch_jax.camera import Camera
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
@@ -70,6 +71,40 @@ def _lift_jit(x2d, cam, params: LiftNetParams) -> jax.Array:
     # first call in a fresh process costs one compilation. Under an outer jit, vmap or grad it
     # is traced into the caller's program as usual.
     return liftnet.lift(params.module, params.variables, x2d, cam)
+
+
+def lift_batches(
+    params: LiftNetParams,
+    x2d,
+    cam: Camera,
+    batch_size: int,
+    *,
+    on_batch: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """LiftNet over a dataset: (N, J, 2) px + `Camera` (unbatched or (N,)) -> (N, J, 3) world
+    mm (numpy), in padded batches of `batch_size` (`padded_batches.map_batches`: one
+    compilation of the same jitted lift as `lift`). `on_batch(k)` after each batch of k rows.
+
+    The one batched lift of the readers and the training task (`in_the_wild.lift_batched`,
+    `liftnet_task.LiftNetTask.predict_dataset`); values are checked once, as by `lift`.
+    """
+    if not (isinstance(params, LoadedNetwork) and isinstance(params.module, liftnet.LiftNet)):
+        raise TypeError(
+            f"params: expected the LiftNetParams of `load_liftnet`, got {type(params).__name__}"
+        )
+    x2d = np.asarray(x2d, np.float32)
+    _check_values(x2d, cam)
+    n = x2d.shape[0]
+    if n == 0:
+        return np.zeros((0, *x2d.shape[1:-1], 3), np.float32)
+    cam = cam.broadcast_to((n,))
+    cam = Camera(*(np.asarray(a, np.float32) for a in (cam.f, cam.c, cam.R, cam.t, cam.s)))
+    return padded_batches.map_batches(
+        lambda b: _lift_jit(b["x2d"], b["cam"], params),
+        {"x2d": x2d, "cam": cam},
+        batch_size,
+        on_batch=on_batch,
+    )
 
 
 def _check_values(x2d, cam) -> None:

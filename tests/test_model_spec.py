@@ -106,3 +106,23 @@ def test_an_old_format_run_loads_and_lifts(tmp_path):
     # The weak camera's lift reproduces its 2D through the weak projection.
     project, _ = camera.projection_fns("weak")
     np.testing.assert_allclose(np.asarray(project(got, cam)), x2d, atol=0.05)
+
+
+def test_lift_batches_is_lift_in_padded_batches():
+    """`inference.lift_batches` (the readers' and the task's batched lift) gives `lift`'s
+    poses for a dataset whose last batch is padded, through per-pose or one camera."""
+    params = inference.liftnet_params(
+        liftnet.init(liftnet.LiftNet(dim_l=8, num_blocks=1), jax.random.key(0))["params"],
+        {"dim_l": 8, "num_blocks": 1},
+    )
+    rng = np.random.default_rng(0)
+    x2d = (500.0 + 60.0 * rng.standard_normal((5, 17, 2))).astype(np.float32)
+    f, c = np.full(2, 1000.0, np.float32), np.full(2, 500.0, np.float32)
+    cam = Camera(f, c, np.eye(3, dtype=np.float32), np.array([0.0, 0.0, 4000.0], np.float32))
+    seen = []
+    got = inference.lift_batches(params, x2d, cam, 2, on_batch=seen.append)
+    assert seen == [2, 2, 1] and got.shape == (5, 17, 3)
+    np.testing.assert_allclose(got, np.asarray(inference.lift(x2d, cam, params)), atol=1e-3)
+    per_pose = inference.lift_batches(params, x2d, cam.broadcast_to((5,)), 4)
+    np.testing.assert_allclose(per_pose, got, atol=1e-3)
+    assert inference.lift_batches(params, x2d[:0], cam, 2).shape == (0, 17, 3)

@@ -56,11 +56,11 @@ from epoch_jax import (
     camera,
     cycle,
     flows,
+    inference,
     keypoints,
     losses,
     metrics,
     normalization,
-    padded_batches,
     precision,
     regnet_inputs,
     skeleton,
@@ -70,6 +70,7 @@ from epoch_jax.camera import Camera
 from epoch_jax.data import pipeline
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
+from epoch_jax.models.loaded import LoadedNetwork
 from epoch_jax.training.flow_task import frame_points, make_optimizer, prepare_prior, prior_for
 from epoch_jax.training.state import TrainState
 
@@ -288,11 +289,6 @@ def predict(model: liftnet.LiftNet, params, x2d: jax.Array, cam: Camera) -> jax.
     return liftnet.lift(model, {"params": params}, x2d, cam)
 
 
-# Jitted once per process, keyed by the (hashable) network: every evaluation of a run shares
-# one compilation per batch shape.
-_jit_predict = jax.jit(predict, static_argnums=0)
-
-
 def _lifting_split(data: Any, split: str) -> dict:
     """The fields LiftNet trains and evaluates on, as float32 host arrays."""
     for key in ("x2d", "y3d", "cam"):
@@ -436,12 +432,13 @@ class LiftNetTask:
     def predict_dataset(
         model: liftnet.LiftNet, state: TrainState, data: dict, batch_size: int
     ) -> np.ndarray:
-        """Lifted poses of a whole dataset, in fixed-size (padded) jitted batches."""
+        """Lifted poses of a whole dataset, in fixed-size (padded) jitted batches: the
+        readers' lift (`inference.lift_batches`; one compilation per network and batch size,
+        the network being the jitted function's static part)."""
         n = data["x2d"].shape[0]
-        return padded_batches.map_batches(
-            lambda b: _jit_predict(model, state.params, b["x2d"], b["cam"]),
-            {"x2d": data["x2d"], "cam": data["cam"]},
-            max(1, min(int(batch_size), n)),
+        network = LoadedNetwork(model, {"params": state.params})
+        return inference.lift_batches(
+            network, data["x2d"], data["cam"], max(1, min(int(batch_size), n))
         )
 
     def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
