@@ -33,18 +33,20 @@
 Every preset but "paper" uses the invariant camera input (`model.camera_input`) and a prior
 in the viewing frame (`flow.frame`).
 
-Ablations are overrides: `--config.camera_model=weak` (the W row), `--config.loss.w_nf=0`
-(and every other `loss.w_*`), the supervised baseline `--config.supervision=full`, and each
-paper formulation (`model.scale`, `model.second_lift_root`, `loss.l2d_unit`, `loss.limbs`,
-`model.camera_input`, `loss.bone_prior`, `data.camera_noise`; benchmarks/paper_departures.py).
+Ablations are overrides: `--config.model.camera_model=weak` (the W row),
+`--config.loss.w_nf=0` (and every other `loss.w_*`), the supervised baseline
+`--config.supervision=full`, and each paper formulation (`model.scale`,
+`cycle.second_lift_root`, `loss.l2d_unit`, `loss.limbs`, `model.camera_input`,
+`loss.bone_prior`, `data.camera_noise`; benchmarks/paper_departures.py).
 """
 
 from __future__ import annotations
 
 import ml_collections
 
-from epoch_jax import cycle, flows, losses
-from epoch_jax.data import augment, cameras
+from epoch_jax import cycle, flows, losses, skeleton
+from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
 from epoch_jax.training import sharding
 
@@ -65,20 +67,14 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.seed = 0
     config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (epoch_jax/precision.py)
-    config.camera_model = "full"  # "full" perspective or "weak" (the ablation's W row)
     config.supervision = "none"  # "none" (the method) or "full" (the supervised baseline)
 
     # ------------------------------------------------------------------ data
-    config.data = ml_collections.ConfigDict()
-    config.data.name = "synthetic"  # data.pipeline.DATASETS
-    config.data.path = ""  # mocap npz / dataset folder
-    config.data.val_split = "val"
-    config.data.seed = 0
-    config.data.num_train = 100_000  # synthetic poses per split
-    config.data.num_val = 5_000
-    config.data.num_test = 10_000
-    config.data.rig = "auto"  # random cameras for synthetic, the H36M rig for mocap
-    config.data.cameras_per_pose = 1  # random rig: cameras drawn per 3D pose
+    # Every reader option (pipeline.default_data_config: name, path, split, rig, input_2d,
+    # subsample, subjects, ...), so that each is a --config.data.<field> flag; below, what
+    # LiftNet adds or sets otherwise.
+    config.data = pipeline.default_data_config()
+    config.data.num_val = 5_000  # synthetic validation poses: half the default, evaluated often
     # "gt": 2D rendered / labelled through the dataset's cameras; "regnet": the estimates of
     # the RegNet run `regnet_workdir` on its own image set (epoch_jax/regnet_inputs.py, the
     # paper's "Pred" rows; the other data fields are then unused).
@@ -98,22 +94,22 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
             "swap_prob": 0.0,
         }
     )
-    config.data.coco_fraction = 0.0  # share of the pairs through the COCO-detector route
-    config.data.coco_missing_prob = 0.0  # of those, COCO keypoints dropped and filled in
-    # 3D augmentation of the training poses (data/augment.py): more motion and every body.
-    # Off here and in the paper presets; the release preset turns it on.
-    config.data.augment = augment.default_augment_config()
-    config.data.proportions = augment.default_proportions_config()
-    # "Estimated cameras": the model is given a perturbed camera (train and val) while the 2D
-    # was rendered through the true one; zeros = the true camera. The paper's LiftNet consumes
-    # estimated cameras; cameras.estimated_camera_noise_config() holds a plausible level.
-    config.data.camera_noise = cameras.default_camera_noise_config()
+    # data.coco_fraction / coco_missing_prob (the COCO-detector route), data.augment /
+    # data.proportions (3D augmentation, data/augment.py: the release preset turns it on) and
+    # data.camera_noise ("estimated cameras": the model is given a perturbed camera while the
+    # 2D was rendered through the true one; cameras.estimated_camera_noise_config() holds a
+    # plausible level) are off by default, as in the paper presets.
 
     # ------------------------------------------------------------------ model
+    # Exactly `models/liftnet.LiftNet`'s constructor arguments but the dtype
+    # (`liftnet.MODEL_ARGS`; `liftnet.model_spec` reads them): the run's config.json and the
+    # bundle's model.json store this block, and the readers rebuild the network from it.
     config.model = ml_collections.ConfigDict()
     config.model.dim_l = 512  # the paper gives none; Martinez, ElePose and the reference: 1024
     config.model.num_blocks = 3  # paper: 3 residual blocks
+    config.model.num_joints = skeleton.NUM_JOINTS  # H36M-17
     config.model.negative_slope = 0.01
+    config.model.camera_model = "full"  # "full" perspective or "weak" (the ablation's W row)
     config.model.bone_length_mm = _SYNTHETIC_BONE_MM
     config.model.scale_correction = 0.0  # learned log-size bound; 0 unsupervised (liftnet.py)
     # "invariant": rays in the upright frame looking at the root + gravity (any camera, any
@@ -123,13 +119,13 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # "bone": a first lift's size from the population bone length; "free": the paper's root
     # depth from the network (models/liftnet.py, "Scale").
     config.model.scale = "bone"
-    # "first": the cycle's second lift is given the first lift's root depth; "estimate": it
-    # re-estimates it, as the paper's Algorithm 1 (cycle.py).
-    config.model.second_lift_root = "first"
 
     config.cycle = ml_collections.ConfigDict()
     # Rotation about the vertical: the paper's range for RegNet's rotated view (cycle.py).
     config.cycle.angle_range_deg = cycle.ANGLE_RANGE_DEG
+    # "first": the cycle's second lift is given the first lift's root depth; "estimate": it
+    # re-estimates it, as the paper's Algorithm 1 (cycle.py).
+    config.cycle.second_lift_root = "first"
 
     # ------------------------------------------------------------------ losses
     # Weights of the supplementary: lambda = 10 on L2D and L_bone, 0.1 on L_limbs.
@@ -151,6 +147,14 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.flow.quick_hidden = flows.DEFAULT_HIDDEN
     config.flow.quick_batch_size = 256
     config.flow.quick_lr = 1e-3
+    # The stand-in's schedule and optimiser (as configs/flow.py's): warmup over the first 10%
+    # of its steps, cosine decay to 1% of quick_lr, AdamW weight decay, gradient clipping.
+    config.flow.quick_warmup_fraction = 0.1
+    config.flow.quick_end_lr_factor = 0.01
+    config.flow.quick_weight_decay = 1e-5
+    config.flow.quick_grad_clip = 10.0
+    config.flow.quick_init_batch = 4096  # poses for ActNorm's data-dependent init (at most)
+    config.flow.quick_eval_batch_size = 4096  # poses per jitted NLL for the prior's (low, span)
     config.flow.noise_std = 0.01  # as configs/flow.py
     config.flow.frame = "viewing"  # the stand-in's coordinates (configs/flow.py)
     # The stand-in's 2D poses: "random" renders a fixed rig's training split again through
@@ -193,7 +197,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.model.bone_length_mm = liftnet.DEFAULT_BONE_LENGTH_MM
         config.model.camera_input = "paper"  # the raw [R|t], f, c, s of the paper
         config.model.scale = "free"  # Sec. 3.2: the network outputs every depth
-        config.model.second_lift_root = "estimate"  # Algorithm 1, step 4
+        config.cycle.second_lift_root = "estimate"  # Algorithm 1, step 4
         config.loss.limbs = "paper"  # eq. 3 as written
         config.flow.frame = "image"
         config.loss.bone_prior = "h36m"
@@ -284,7 +288,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.ckpt_every = 0  # the last step only
         config.train.eval_batch_size = 64
     elif arg not in (None, ""):
-        raise ValueError(
+        raise ConfigError(
             f"configs/liftnet.py: unknown preset {arg!r}; expected None, 'paper', 'mocap', "
             "'release', 'anyone', 'pred' or 'tiny'"
         )

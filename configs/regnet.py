@@ -23,7 +23,8 @@ from __future__ import annotations
 import ml_collections
 
 from epoch_jax import rle
-from epoch_jax.data import images, synthetic_images
+from epoch_jax.data import pipeline, synthetic_images
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet
 from epoch_jax.training import sharding
 
@@ -42,24 +43,16 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.dtype = "auto"  # bf16 compute on GPU/TPU, float32 on CPU (epoch_jax/precision.py)
 
     # ------------------------------------------------------------------ data
-    config.data = ml_collections.ConfigDict()
-    config.data.name = "synthetic_images"  # data.pipeline.IMAGE_DATASETS
-    config.data.val_split = "val"
-    config.data.seed = 0
+    # Every reader and crop option (pipeline.default_image_data_config: name, path, split,
+    # input_2d, subsample, image_root, ...), so that each is a --config.data.<field> flag;
+    # below, what RegNet sets otherwise.
+    config.data = pipeline.default_image_data_config()
     config.data.crop_size = 64  # S: the square crop fed to the encoder (paper: 224)
-    config.data.box_margin = images.DEFAULT_MARGIN  # box half side / the pose's extent
     config.data.num_train = 2048  # synthetic crops per split
     config.data.num_val = 256
     config.data.num_test = 256
     config.data.synthetic_images = synthetic_images.default_config(image_px=256)
-    # Real datasets (epoch_jax/data/images.py, h36m.py, mpi_inf_3dhp.py).
-    config.data.path = ""  # H36M: the VideoPose3D npz folder; 3DHP: the test-set root
-    config.data.image_root = ""  # H36M: the folder holding images/ (mmpose layout)
-    config.data.image_layout = "mmpose"  # or a str.format template (images.py)
-    config.data.input_2d = "gt"  # H36M 2D labels: the published ground truth
-    config.data.subsample = 5  # every 5th frame: the 10 fps of the mmpose layout
-    config.data.num_threads = 4  # image decoding threads per batch
-    config.data.nan_policy = "error"
+    config.data.subsample = 5  # H36M: every 5th frame, the 10 fps of the mmpose layout
 
     # ------------------------------------------------------------------ network
     config.encoder = ml_collections.ConfigDict()
@@ -99,6 +92,14 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.flow.quick_hidden = 128
     config.flow.quick_batch_size = 256
     config.flow.quick_lr = 1e-3
+    # The stand-in's schedule and optimiser (as configs/flow.py's): warmup over the first 10%
+    # of its steps, cosine decay to 1% of quick_lr, AdamW weight decay, gradient clipping.
+    config.flow.quick_warmup_fraction = 0.1
+    config.flow.quick_end_lr_factor = 0.01
+    config.flow.quick_weight_decay = 1e-5
+    config.flow.quick_grad_clip = 10.0
+    config.flow.quick_init_batch = 4096  # poses for ActNorm's data-dependent init (at most)
+    config.flow.quick_eval_batch_size = 4096  # poses per jitted NLL for the prior's (low, span)
     config.flow.noise_std = 0.01  # as configs/flow.py
     config.flow.frame = "image"  # the stand-in scores the crops' 2D as they are
 
@@ -168,7 +169,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.eval_batch_size = 32
         config.regnet.num_predictions_png = 4
     elif arg not in (None, ""):
-        raise ValueError(
+        raise ConfigError(
             f"configs/regnet.py: unknown preset {arg!r}; expected None, 'paper' or 'tiny'"
         )
     return config

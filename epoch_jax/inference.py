@@ -3,8 +3,9 @@
 Without `params` / `workdir`, the LiftNet bundled with the package (`epoch_jax.pretrained`,
 read once). `load_liftnet(workdir)` reads a training run (`python train.py --model=liftnet
 --workdir=W`): the model config from `W/config.json` and the parameters of the newest
-checkpoint in `W/checkpoints/`. It returns a `LiftNetParams`, a pytree whose leaves are the
-network's arrays and whose static part is the model config, so `lift` is jit/vmap/grad-able
+checkpoint in `W/checkpoints/`. It returns a `LiftNetParams` (`models.loaded.LoadedNetwork`),
+a pytree whose leaves are the network's variables and whose static part is the float32
+`LiftNet`, so `lift` is jit/vmap/grad-able
 with the parameters as traced arguments (`jax.tree_util.Partial(lift_fn, params)` keeps them
 out of the compiled constants). Inference computes in float32 whatever the training's compute
 dtype was.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,56 +23,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from epoch_jax import camera, pretrained
+from epoch_jax import camera, padded_batches, pretrained
 from epoch_jax.camera import Camera
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
+from epoch_jax.models.loaded import LoadedNetwork
 from epoch_jax.run_files import restore_run
 
-# The LiftNet attributes a run's config fixes (besides the compute dtype).
-MODEL_FIELDS = (
-    "dim_l",
-    "num_blocks",
-    "negative_slope",
-    "bone_length_mm",
-    "scale_correction",
-    "camera_input",
-    "max_depth_offset",
-    "scale",
-)
-# Fields that runs written before they existed lack, with the value those runs used (runs
-# before the invariant camera input fed the raw [R|t], with unbounded depth offsets, and all
-# scaled their first lift by the bone length).
-_LEGACY_MODEL_FIELDS = {"camera_input": "paper", "max_depth_offset": 0.0, "scale": "bone"}
+# LiftNet's parameters as a reader returns them: the float32 `LiftNet` (static) and its
+# variables `{"params": ...}` (models/loaded.py, the one parameter pytree of a loaded network).
+LiftNetParams = LoadedNetwork
 
 
-@jax.tree_util.register_pytree_node_class
-class LiftNetParams:
-    """LiftNet's parameters (`variables`, the Flax `params` collection) and its static config.
-
-    `model_config`: `LiftNet` keyword arguments (`MODEL_FIELDS` and `camera_model`).
-    """
-
-    __slots__ = ("model_config", "variables")
-
-    def __init__(self, variables: Any, model_config: dict):
-        self.variables = variables
-        self.model_config = dict(model_config)
-
-    def tree_flatten(self):
-        return (self.variables,), tuple(sorted(self.model_config.items()))
-
-    @classmethod
-    def tree_unflatten(cls, aux, children):
-        obj = object.__new__(cls)
-        obj.variables, obj.model_config = children[0], dict(aux)
-        return obj
-
-    def model(self) -> liftnet.LiftNet:
-        """The float32 `LiftNet` these parameters belong to."""
-        return liftnet.LiftNet(dtype=jnp.float32, **self.model_config)
-
-    def __repr__(self) -> str:
-        return f"LiftNetParams({self.model_config})"
+def liftnet_params(params: Any, model_config: dict) -> LoadedNetwork:
+    """The `LiftNetParams` of a `params` collection (nested dicts of arrays) and `LiftNet`
+    keyword arguments (`liftnet.model_spec`'s, or a subset with the module's defaults)."""
+    return LoadedNetwork(liftnet.LiftNet(**model_config, dtype=jnp.float32), {"params": params})
 
 
 def lift(x2d: jax.Array, cam: Camera, params: LiftNetParams | None = None) -> jax.Array:
@@ -89,7 +57,7 @@ def lift(x2d: jax.Array, cam: Camera, params: LiftNetParams | None = None) -> ja
     """
     if params is None:
         params = load_liftnet()[0]
-    if not isinstance(params, LiftNetParams):
+    if not (isinstance(params, LoadedNetwork) and isinstance(params.module, liftnet.LiftNet)):
         raise TypeError(
             f"params: expected the LiftNetParams of `load_liftnet`, got {type(params).__name__}"
         )
@@ -102,7 +70,41 @@ def _lift_jit(x2d, cam, params: LiftNetParams) -> jax.Array:
     # One compiled program instead of ~200 eagerly dispatched (and each compiled) ops: the
     # first call in a fresh process costs one compilation. Under an outer jit, vmap or grad it
     # is traced into the caller's program as usual.
-    return liftnet.lift(params.model(), {"params": params.variables}, x2d, cam)
+    return liftnet.lift(params.module, params.variables, x2d, cam)
+
+
+def lift_batches(
+    params: LiftNetParams,
+    x2d,
+    cam: Camera,
+    batch_size: int,
+    *,
+    on_batch: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """LiftNet over a dataset: (N, J, 2) px + `Camera` (unbatched or (N,)) -> (N, J, 3) world
+    mm (numpy), in padded batches of `batch_size` (`padded_batches.map_batches`: one
+    compilation of the same jitted lift as `lift`). `on_batch(k)` after each batch of k rows.
+
+    The one batched lift of the readers and the training task (`in_the_wild.lift_batched`,
+    `liftnet_task.LiftNetTask.predict_dataset`); values are checked once, as by `lift`.
+    """
+    if not (isinstance(params, LoadedNetwork) and isinstance(params.module, liftnet.LiftNet)):
+        raise TypeError(
+            f"params: expected the LiftNetParams of `load_liftnet`, got {type(params).__name__}"
+        )
+    x2d = np.asarray(x2d, np.float32)
+    _check_values(x2d, cam)
+    n = x2d.shape[0]
+    if n == 0:
+        return np.zeros((0, *x2d.shape[1:-1], 3), np.float32)
+    cam = cam.broadcast_to((n,))
+    cam = Camera(*(np.asarray(a, np.float32) for a in (cam.f, cam.c, cam.R, cam.t, cam.s)))
+    return padded_batches.map_batches(
+        lambda b: _lift_jit(b["x2d"], b["cam"], params),
+        {"x2d": x2d, "cam": cam},
+        batch_size,
+        on_batch=on_batch,
+    )
 
 
 def _check_values(x2d, cam) -> None:
@@ -125,22 +127,6 @@ def _check_values(x2d, cam) -> None:
             )
 
 
-def model_config_from_run(config: dict) -> dict:
-    """`LiftNet` keyword arguments from a run's resolved config (`config.json`'s "config")."""
-    try:
-        model = config["model"]
-        legacy = {k: v for k, v in _LEGACY_MODEL_FIELDS.items() if k not in model}
-        kwargs = {k: legacy[k] if k in legacy else model[k] for k in MODEL_FIELDS}
-        kwargs["camera_model"] = config["camera_model"]
-    except (KeyError, TypeError) as err:
-        raise ValueError(f"run config: not a LiftNet config (missing {err})") from None
-    kwargs["camera_input"], kwargs["scale"] = str(kwargs["camera_input"]), str(kwargs["scale"])
-    kwargs["dim_l"], kwargs["num_blocks"] = int(kwargs["dim_l"]), int(kwargs["num_blocks"])
-    for k in ("negative_slope", "bone_length_mm", "scale_correction", "max_depth_offset"):
-        kwargs[k] = float(kwargs[k])
-    return kwargs
-
-
 def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = None):
     """The parameters of a LiftNet training run, or of the bundled model.
 
@@ -160,16 +146,16 @@ def load_liftnet(workdir: str | os.PathLike | None = None, step: int | None = No
     """
     if workdir is None:
         if step is not None:
-            raise ValueError("step: the bundled model has one set of weights (pass workdir)")
+            raise ConfigError("step: the bundled model has one set of weights (pass workdir)")
         return _bundled()
     workdir = Path(workdir)
     # Target-less (the optimizer and the flow prior, whose structure depends on the run, are
     # read but not needed), checksum-verified, falling back from a corrupt newest step.
     run, loaded = restore_run(workdir, "liftnet", step)
-    model_config = model_config_from_run(run.get("config", {}))
+    model_config = liftnet.model_spec(run.get("config", {}))
     step, restored = loaded.step, loaded.state
     variables = jax.tree.map(jnp.asarray, restored["params"])
-    params = LiftNetParams(variables, model_config)
+    params = liftnet_params(variables, model_config)
     _check_params(params, workdir)
     return params, {"step": int(step), "model_config": model_config, "workdir": str(workdir)}
 
@@ -180,15 +166,12 @@ def _bundled() -> tuple[LiftNetParams, dict]:
     raw, manifest = pretrained.cached_liftnet()
     path = pretrained.BUNDLE_DIR / pretrained.MODEL_JSON
     try:
-        model_config = model_config_from_run(
-            {
-                "model": manifest["model_config"],
-                "camera_model": manifest["model_config"]["camera_model"],
-            }
-        )
+        # The manifest's "model_config" is the run's `config.model` (older bundles: without
+        # the fields that `model_spec` fills in).
+        model_config = liftnet.model_spec({"model": manifest["model_config"]})
     except (KeyError, TypeError, ValueError) as err:
         raise pretrained.PretrainedModelError(path, "model_config", str(err)) from None
-    params = LiftNetParams(jax.tree.map(jnp.asarray, raw), model_config)
+    params = liftnet_params(jax.tree.map(jnp.asarray, raw), model_config)
     try:
         _check_params(params, pretrained.BUNDLE_DIR)
     except ValueError as err:
@@ -203,11 +186,11 @@ def _bundled() -> tuple[LiftNetParams, dict]:
 
 
 def _check_params(params: LiftNetParams, workdir: Path) -> None:
-    expected = jax.eval_shape(lambda: liftnet.init(params.model(), jax.random.key(0)))["params"]
+    expected = jax.eval_shape(lambda: liftnet.init(params.module, jax.random.key(0)))
     got = jax.tree.map(lambda a: a.shape, params.variables)
     want = jax.tree.map(lambda a: a.shape, expected)
     if got != want:
-        raise ValueError(
+        raise ConfigError(
             f"{workdir}: the checkpoint's LiftNet parameters do not match its config.json "
             f"(model {params.model_config})"
         )

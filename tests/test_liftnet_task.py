@@ -3,6 +3,7 @@
 import functools
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import chex
@@ -38,7 +39,7 @@ def run(tmp_path_factory):
 def test_config_fields():
     config = get_config()
     assert config.train.batch_size == 256 and config.dtype == "auto"
-    assert config.camera_model == "full" and config.supervision == "none"
+    assert config.model.camera_model == "full" and config.supervision == "none"
     assert config.optim.weight_decay == 1e-5 and config.flow.workdir == ""
     # The paper's model, optimizer and weights (supplementary): lambda = 10 on L2D and
     # L_bone, 0.1 on L_limbs, 1 elsewhere, but w_nf = 10, without which it does not train
@@ -52,7 +53,7 @@ def test_config_fields():
     assert paper.data.name == "h36m" and paper.flow.workdir and paper.loss.bone_prior == "h36m"
     # The paper's formulations (issue 20; BENCHMARKS.md, "Which departures from the paper
     # matter"), and the defaults that depart from them.
-    formulation = ("model.camera_input", "model.scale", "model.second_lift_root",
+    formulation = ("model.camera_input", "model.scale", "cycle.second_lift_root",
                    "loss.l2d_unit", "loss.limbs", "flow.frame")  # fmt: skip
     pick = lambda c: tuple(c[f.split(".")[0]][f.split(".")[1]] for f in formulation)
     assert pick(paper) == ("paper", "free", "estimate", "pose", "paper", "image")
@@ -131,7 +132,7 @@ def test_step_variants_trace_once(run):
     finite steps, the supervised loss alone, and the step traces once."""
     _, _, _, _, data = run
     config = get_config("tiny")
-    config.camera_model = "weak"
+    config.model.camera_model = "weak"
     config.supervision = "full"
     config.flow.quick_steps = 0
     config.loss.w_nf = 0.0
@@ -198,14 +199,14 @@ def test_settings_errors():
     with pytest.raises(ValueError, match="supervision"):
         liftnet_task.settings_from_config(config)
     config = get_config("tiny")
-    config.camera_model = "ortho"
+    config.model.camera_model = "ortho"
     with pytest.raises(ValueError, match="camera_model"):
         liftnet_task.settings_from_config(config)
     config = get_config("tiny")
     config.loss.bone_prior = "cmu"
     with pytest.raises(ValueError, match="bone_prior"):
         liftnet_task.settings_from_config(config)
-    for field, bad in (("model.second_lift_root", "guess"), ("loss.l2d_unit", "mm"),
+    for field, bad in (("cycle.second_lift_root", "guess"), ("loss.l2d_unit", "mm"),
                        ("loss.limbs", "cosine")):  # fmt: skip
         config = get_config("tiny")
         block, name = field.split(".")
@@ -221,7 +222,7 @@ def test_paper_formulations_train(run):
     _, _, _, _, data = run
     config = get_config("tiny")
     config.model.scale = "free"
-    config.model.second_lift_root = "estimate"
+    config.cycle.second_lift_root = "estimate"
     config.model.camera_input = "paper"
     config.loss.l2d_unit = "px"
     config.loss.limbs = "paper"
@@ -264,3 +265,38 @@ def test_augment_2d_is_detector_like_noise_in_units_of_the_pose_size():
     out = np.asarray(liftnet_task.augment_2d(key, x2d, (0.0, 0.05, 1.0, 0.0)))
     moved = np.any(out != np.asarray(x2d), axis=-1)
     np.testing.assert_allclose(moved.mean(), 0.05, atol=0.01)  # outlier joints
+
+
+def test_a_run_owns_its_prior_and_a_resume_fits_none(run, monkeypatch, tmp_path):
+    """The stand-in prior is fitted once into WORKDIR/flow_prior/ (a flow run's files, its
+    settings in their config.json); config.json names it; resuming reads it and fits nothing."""
+    from epoch_jax import flows, run_files
+    from epoch_jax.errors import ConfigError
+    from epoch_jax.training import flow_task
+
+    task, config, state, workdir, _ = run
+    standin = workdir / flow_task.STANDIN_DIR
+    assert run_files.read_run_config(standin)["model"] == "flow"
+    saved = run_files.read_run_config(workdir)["config"]
+    assert saved["flow"]["workdir"] == str(standin.resolve())
+    prior = flows.load_prior_from_workdir(standin)
+    np.testing.assert_array_equal(
+        jax.tree.leaves(prior["params"])[0],
+        jax.tree.leaves(state.extra["flow_prior"]["params"])[0],
+    )
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("a resumed run fitted a prior")
+
+    workdir = tmp_path / "run"  # a copy: the module's run stays at its step
+    shutil.copytree(run[3], workdir)
+    monkeypatch.setattr(flow_task, "quick_flow_prior", no_fit)
+    monkeypatch.setattr(task, "prior_views", no_fit)  # nor renders its views
+    # The run is at its last step: the resume restores and finalizes (no step to compile).
+    out = loop.fit(task, config.copy_and_resolve_references(), workdir, progress=False)
+    assert int(out.step) == config.train.steps
+    # Other stand-in settings than the run started with: refused, not silently refitted.
+    other = config.copy_and_resolve_references()
+    other.flow.quick_steps += 1
+    with pytest.raises(ConfigError, match="stand-in flow prior was fitted with"):
+        loop.fit(task, other, workdir, progress=False)

@@ -1,7 +1,7 @@
-"""train.py: --model picks the default --config, overrides and variants apply, typos fail; and
-one real command-line run (a subprocess) of the linear task from test_loop.py."""
+"""train.py (`epoch_jax.commands.train`): --model picks the default --config, overrides and
+variants apply, typos fail; and one real command-line run (a subprocess) of the linear task
+from test_loop.py."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -9,11 +9,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from absl import flags
+
+from epoch_jax import errors
+from epoch_jax.commands import train
+from epoch_jax.data import pipeline
 
 REPO = Path(__file__).resolve().parents[1]
-# ml_collections loads config files with the deprecated importlib load_module (not ours).
-pytestmark = pytest.mark.filterwarnings("ignore:the load_module:DeprecationWarning")
 
 # A config file like configs/<model>.py, with a variant ("short") selected by ':short'.
 _CONFIG = """
@@ -34,35 +35,26 @@ def get_config(arg=None):
 """
 
 
-@pytest.fixture(scope="module")
-def train_script():
-    spec = importlib.util.spec_from_file_location("train_script", REPO / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture
 def config_dir(tmp_path) -> Path:
     (tmp_path / "flow.py").write_text(_CONFIG)  # stands in for configs/flow.py
     return tmp_path
 
 
-def _parse(train_script, config_dir, *args):
-    return train_script.parse_flags(["train.py", *args], flags.FlagValues(), config_dir=config_dir)
+def _parse(config_dir, *args):
+    return train.parse_args(list(args), config_dir=config_dir)
 
 
-def test_default_config_comes_from_the_model(train_script, config_dir):
+def test_default_config_comes_from_the_model(config_dir):
     model, workdir, config = _parse(
-        train_script, config_dir, "--model=flow", "--config.train.steps=7", "--config.lr=0.5"
+        config_dir, "--model=flow", "--config.train.steps=7", "--config.lr=0.5"
     )
     assert (model, workdir) == ("flow", None)
     assert config.train.steps == 7 and config.lr == 0.5 and config.train.batch_size == 8
 
 
-def test_explicit_config_with_variant_and_overrides(train_script, config_dir):
+def test_explicit_config_with_variant_and_overrides(config_dir):
     model, workdir, config = _parse(
-        train_script,
         config_dir,
         "--model",
         "test_loop:LinearTask",
@@ -79,15 +71,18 @@ def test_explicit_config_with_variant_and_overrides(train_script, config_dir):
     [
         (["--model=flow", "--config.train.stepz=7"], 'Did you mean "steps"'),
         (["--model=flow", "--config.train.steps=seven"], "steps"),
+        (["--model=flow", "--config.train.steps"], "expected a value"),
+        (["--model=flow", "--bogus"], "unrecognized arguments: --bogus"),
+        (["--model=flow", f"--config={REPO / 'nowhere.py'}"], "no such config file"),
         (["--config.train.steps=7"], "--model is required"),
         (["--model=test_loop:LinearTask"], "pass --config"),
         (["--model=lifnet"], "unknown --model=lifnet: choose one of flow, liftnet, regnet"),
         (["--model=liftnet"], "no default config"),
     ],
 )
-def test_bad_flags_fail_clearly(train_script, config_dir, args, message):
-    with pytest.raises(flags.Error, match=message):
-        _parse(train_script, config_dir, *args)
+def test_bad_flags_fail_clearly(config_dir, args, message):
+    with pytest.raises(errors.UserError, match=message):
+        _parse(config_dir, *args)
 
 
 def test_command_line_run(config_dir, tmp_path):
@@ -118,3 +113,46 @@ def test_command_line_run(config_dir, tmp_path):
     saved = json.loads((workdir / "config.json").read_text())
     assert saved["model"] == "linear" and saved["config"]["train"]["steps"] == 3
     assert (workdir / "checkpoints" / "3").is_dir()
+
+
+def _dotted(tree, prefix=""):
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            yield from _dotted(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}"
+
+
+@pytest.mark.parametrize(
+    ("model", "defaults"),
+    [
+        ("flow", pipeline.default_data_config),
+        ("liftnet", pipeline.default_data_config),
+        ("regnet", pipeline.default_image_data_config),
+    ],
+)
+def test_every_reader_option_is_a_flag(model, defaults):
+    """Each model config's `config.data` holds every field the readers read (the readers fill
+    nothing from defaults out of the flags' reach), so each is a --config.data.* flag."""
+    _, _, config = train.parse_args([f"--model={model}"])
+    have = set(_dotted(config.data.to_dict()))
+    # A group the defaults leave None (data.synthetic_images) that the config fills in.
+    have |= {k.rsplit(".", n)[0] for k in have for n in range(1, k.count(".") + 1)}
+    # data.split: a role -> split mapping whose roles a preset may narrow.
+    wanted = {k for k in _dotted(defaults().to_dict()) if not k.startswith("split.")}
+    assert wanted <= have, sorted(wanted - have)
+    # The paper's detected-2D rows on Human3.6M, a frame step and a subject list, from flags.
+    _, _, h36m = train.parse_args(
+        [
+            f"--model={model}",
+            "--config.data.name=h36m",
+            "--config.data.input_2d=cpn",
+            "--config.data.subsample=5",
+            "--config.data.subjects=S9,S11",
+            "--config.data.actions=('Walking',)",
+            "--config.data.univ=false",
+        ]
+    )
+    assert (h36m.data.name, h36m.data.input_2d, h36m.data.subsample) == ("h36m", "cpn", 5)
+    assert h36m.data.subjects == ("S9", "S11") and h36m.data.actions == ("Walking",)
+    assert h36m.data.univ is False

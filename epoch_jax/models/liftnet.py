@@ -82,6 +82,8 @@ Algorithm 1 does (step 4 lifts x_hat_r like any input).
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 import flax.linen as nn
@@ -90,6 +92,7 @@ import jax.numpy as jnp
 
 from epoch_jax import camera, losses, normalization, skeleton
 from epoch_jax.camera import Camera
+from epoch_jax.errors import ConfigError
 
 # Focal-length unit of the log-focal input: Human3.6M's cameras have f ~ 1145 px
 # (../shared/reference/dataset-formats.md §2.2), so log(f / 1000) is ~0.1 for them.
@@ -102,8 +105,10 @@ F_REF_PX = 1000.0
 MEAN_BONE_PER_ROOT_HEAD = 0.377
 DEFAULT_BONE_LENGTH_MM = MEAN_BONE_PER_ROOT_HEAD * skeleton.MEAN_ROOT_HEAD_MM
 
-# `1 + sigma o_j` is kept above this fraction (smoothly) so no joint reaches the camera.
-_MIN_REL_DEPTH = 0.1
+# `1 + sigma o_j` (a joint's depth / the root's, in the network's own lift) is kept above this
+# (smoothly) so that no joint reaches the camera. Not `cycle.MIN_REL_DEPTH`, the cycle's
+# threshold for a rotated view's joints.
+_LIFT_DEPTH_RATIO_FLOOR = 0.1
 # Bound of the depth offsets o_j (module docstring, "Depth parametrisation").
 DEFAULT_MAX_DEPTH_OFFSET = 8.0
 _EPS = 1e-6
@@ -265,7 +270,7 @@ def depths_from_outputs(
     if max_depth_offset > 0.0:
         o = max_depth_offset * jnp.tanh(outputs / max_depth_offset)
     o = o.at[..., skeleton.ROOT].set(0.0)
-    rel = _soft_floor(1.0 + sigma[..., None] * o, _MIN_REL_DEPTH)  # depth / root depth
+    rel = _soft_floor(1.0 + sigma[..., None] * o, _LIFT_DEPTH_RATIO_FLOOR)  # depth / root depth
     if depth_factor is not None and camera_model == "full":
         # Viewing-frame depth ratios -> camera-frame ones (the weak camera's lateral offsets
         # use the root depth alone, so its depths stay as the network gives them).
@@ -423,3 +428,69 @@ def init(model: LiftNet, key: jax.Array, batch: int = 1):
     x2d = jnp.broadcast_to(spread, (batch, model.num_joints, 2))
     cam = Camera(jnp.ones((batch, 2)), jnp.zeros((batch, 2)), jnp.eye(3), jnp.zeros(3))
     return jax.jit(model.init)(key, x2d, cam)  # jitted: eager init dispatches ~100 small ops
+
+
+# `LiftNet`'s constructor arguments that a config's `model` block holds: every field but the
+# compute dtype (a property of the machine, `config.dtype`) and Flax's own `parent` / `name`.
+MODEL_ARGS = tuple(
+    f.name
+    for f in dataclasses.fields(LiftNet)
+    if f.init and f.name not in ("dtype", "parent", "name")
+)
+# Fields that runs (and the bundle) written before they existed lack, with the value those
+# runs were trained with: runs before the invariant camera input fed the raw [R|t] with
+# unbounded depth offsets, all scaled their first lift by the bone length, and all had 17
+# joints.
+_LEGACY_ARGS = {
+    "camera_input": "paper",
+    "max_depth_offset": 0.0,
+    "scale": "bone",
+    "num_joints": skeleton.NUM_JOINTS,
+}
+# Options that older configs kept in `model` but that belong to the cycle
+# (`config.cycle.second_lift_root`, `cycle.run_cycle`): not the network's.
+_MOVED_OUT = ("second_lift_root",)
+
+
+def model_spec(config: Any) -> dict:
+    """`LiftNet` keyword arguments (`MODEL_ARGS`, all but dtype) of a LiftNet config.
+
+    `config`: a config (`ml_collections.ConfigDict` or dict, `configs/liftnet.py`), a run's
+    `config.json` (`{"model": "liftnet", "config": ...}`) or its "config", or a bundle's
+    `{"model": model.json's "model_config"}`. The one place where older formats are migrated
+    at read time: `camera_model` at the config's top level (before it moved into `model`),
+    `model.second_lift_root` (now `cycle.second_lift_root`, dropped here) and the fields of
+    `_LEGACY_ARGS` that runs written before them lack (filled with what those runs used).
+    Values are cast to the fields' types (JSON has no int / float distinction).
+
+    Raises:
+      ConfigError: no `model` block, an unknown field in it, or no `camera_model`.
+    """
+    if hasattr(config, "to_dict"):
+        config = config.to_dict()
+    if not isinstance(config, Mapping):
+        raise ConfigError(f"config: expected a LiftNet config, got {type(config).__name__}")
+    if not isinstance(config.get("model"), Mapping) and isinstance(config.get("config"), Mapping):
+        config = config["config"]  # a run's config.json: {"model": "liftnet", "config": {...}}
+    model = config.get("model")
+    if not isinstance(model, Mapping):
+        raise ConfigError(
+            f"config.model: expected the LiftNet fields {MODEL_ARGS}, got {model!r:.80}"
+        )
+    spec = {k: v for k, v in model.items() if k not in _MOVED_OUT}
+    if "camera_model" not in spec and "camera_model" in config:
+        spec["camera_model"] = config["camera_model"]  # before it moved into `model`
+    for k, v in _LEGACY_ARGS.items():
+        spec.setdefault(k, v)
+    unknown = sorted(set(spec) - set(MODEL_ARGS))
+    missing = [k for k in MODEL_ARGS if k not in spec]
+    if unknown or missing:
+        raise ConfigError(
+            f"config.model: expected the LiftNet fields {MODEL_ARGS}; "
+            f"unknown {unknown}, missing {missing}"
+        )
+    defaults = {f.name: f.default for f in dataclasses.fields(LiftNet)}
+    try:
+        return {k: type(defaults[k])(spec[k]) for k in MODEL_ARGS}
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"config.model: a field of the wrong type ({err})") from None

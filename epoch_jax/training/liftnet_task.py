@@ -7,12 +7,12 @@ cameras on its image set (`regnet_inputs`, the paper's "Pred" rows). The step re
 (`config.supervision = "full"`) and by the metrics.
 
 Step (`train_step`): one rotation angle per pose, U[`config.cycle.angle_range_deg`]; the cycle
-of `epoch_jax.cycle` with the camera model `config.camera_model` ('full' or 'weak', the
-ablation's W row); `losses.liftnet_loss` with the weights `config.loss.w_*` (each ablation row
-is a config). Unsupervised (`supervision = "none"`, the default) nothing but the 2D poses and
-the cameras enters the loss; `"full"` trains on `w_3d * supervised_loss(y_hat, y3d)` alone.
-Metrics: `loss`, every term, `grad_norm`, and the training batch's `mpjpe_mm` /
-`pa_mpjpe_mm` (monitoring only, no gradient).
+of `epoch_jax.cycle` with the camera model `config.model.camera_model` ('full' or 'weak', the
+ablation's W row) and `config.cycle.second_lift_root`; `losses.liftnet_loss` with the weights
+`config.loss.w_*` (each ablation row is a config). Unsupervised (`supervision = "none"`, the
+default) nothing but the 2D poses and the cameras enters the loss; `"full"` trains on
+`w_3d * supervised_loss(y_hat, y3d)` alone. Metrics: `loss`, every term, `grad_norm`, and the
+training batch's `mpjpe_mm` / `pa_mpjpe_mm` (monitoring only, no gradient).
 
 The NF prior (`config.flow`): `workdir` names a flow run (`python train.py --model=flow`) whose
 `flow_prior.npz` is loaded. With an empty workdir a stand-in flow is fitted in memory first
@@ -56,19 +56,22 @@ from epoch_jax import (
     camera,
     cycle,
     flows,
+    inference,
     keypoints,
     losses,
     metrics,
     normalization,
-    padded_batches,
     precision,
     regnet_inputs,
     skeleton,
+    viz,
 )
 from epoch_jax.camera import Camera
 from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
-from epoch_jax.training.flow_task import frame_points, make_optimizer, prior_for
+from epoch_jax.models.loaded import LoadedNetwork
+from epoch_jax.training.flow_task import frame_points, make_optimizer, prepare_prior, prior_for
 from epoch_jax.training.state import TrainState
 
 LIFTED_PNG = "liftnet_lifted.png"
@@ -110,12 +113,13 @@ def settings_for(config: ml_collections.ConfigDict, prior: dict | None) -> Setti
 
 def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
     if config.supervision not in SUPERVISIONS:
-        raise ValueError(
+        raise ConfigError(
             f"config.supervision: expected one of {SUPERVISIONS}, got {config.supervision!r}"
         )
-    camera.projection_fns(config.camera_model)  # validates the name
+    spec = liftnet.model_spec(config)
+    camera.projection_fns(spec["camera_model"])  # validates the name
     if config.loss.bone_prior not in BONE_PRIORS:
-        raise ValueError(
+        raise ConfigError(
             f"config.loss.bone_prior: expected one of {BONE_PRIORS}, got {config.loss.bone_prior!r}"
         )
     weights = {k: float(config.loss[k]) for k in losses.DEFAULT_WEIGHTS}
@@ -123,12 +127,12 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
     nz = config.data.noise_2d
     noise = (float(nz.std), float(nz.outlier_prob), float(nz.outlier_std), float(nz.swap_prob))
     if min(noise) < 0.0 or noise[1] > 1.0 or noise[3] > 1.0:
-        raise ValueError(
+        raise ConfigError(
             "config.data.noise_2d: expected std >= 0, 0 <= outlier_prob <= 1, outlier_std >= 0, "
             f"0 <= swap_prob <= 1, got {nz.to_dict()}"
         )
     if nz.joint_profile not in JOINT_PROFILES:
-        raise ValueError(
+        raise ConfigError(
             f"config.data.noise_2d.joint_profile: expected one of {JOINT_PROFILES}, "
             f"got {nz.joint_profile!r}"
         )
@@ -136,20 +140,20 @@ def settings_from_config(config: ml_collections.ConfigDict) -> Settings:
     if nz.joint_profile == "detector":
         joint_noise = tuple(float(v) for v in keypoints.detector_noise_profile())
     for name, value, allowed in (
-        ("model.second_lift_root", config.model.second_lift_root, cycle.SECOND_LIFT_ROOTS),
+        ("cycle.second_lift_root", config.cycle.second_lift_root, cycle.SECOND_LIFT_ROOTS),
         ("loss.l2d_unit", config.loss.l2d_unit, losses.L2D_UNITS),
         ("loss.limbs", config.loss.limbs, losses.LIMBS_FORMS),
     ):
         if value not in allowed:
-            raise ValueError(f"config.{name}: expected one of {allowed}, got {value!r}")
+            raise ConfigError(f"config.{name}: expected one of {allowed}, got {value!r}")
     return Settings(
-        config.camera_model,
+        spec["camera_model"],
         config.supervision == "full",
         weights,
         (low, high),
         noise,
         joint_noise,
-        config.model.second_lift_root,
+        config.cycle.second_lift_root,
         config.loss.l2d_unit,
         config.loss.limbs,
         float(config.loss.bone_symmetry),
@@ -220,20 +224,10 @@ def _swap_limbs(k_swap, k_limb, x2d: jax.Array, prob: float) -> jax.Array:
 
 
 def make_model(config: ml_collections.ConfigDict, dtype=None) -> liftnet.LiftNet:
-    """The LiftNet of a config (`dtype`: the compute dtype; default from `config.dtype`)."""
-    m = config.model
-    return liftnet.LiftNet(
-        dim_l=int(m.dim_l),
-        num_blocks=int(m.num_blocks),
-        dtype=precision.compute_dtype(config.dtype) if dtype is None else dtype,
-        negative_slope=float(m.negative_slope),
-        camera_model=config.camera_model,
-        bone_length_mm=float(m.bone_length_mm),
-        scale_correction=float(m.scale_correction),
-        camera_input=m.camera_input,
-        max_depth_offset=float(m.max_depth_offset),
-        scale=m.scale,
-    )
+    """The LiftNet of a config (`dtype`: the compute dtype; default from `config.dtype`):
+    `config.model` is its constructor arguments (`liftnet.model_spec`)."""
+    dtype = precision.compute_dtype(config.dtype) if dtype is None else dtype
+    return liftnet.LiftNet(**liftnet.model_spec(config), dtype=dtype)
 
 
 # ---------------------------------------------------------------------- the pure step
@@ -300,11 +294,6 @@ def predict(model: liftnet.LiftNet, params, x2d: jax.Array, cam: Camera) -> jax.
     return liftnet.lift(model, {"params": params}, x2d, cam)
 
 
-# Jitted once per process, keyed by the (hashable) network: every evaluation of a run shares
-# one compilation per batch shape.
-_jit_predict = jax.jit(predict, static_argnums=0)
-
-
 def _lifting_split(data: Any, split: str) -> dict:
     """The fields LiftNet trains and evaluates on, as float32 host arrays."""
     for key in ("x2d", "y3d", "cam"):
@@ -338,7 +327,7 @@ class LiftNetTask:
         """(train, val) lifting data `{"x2d", "y3d", "cam"}` (`data.pipeline`)."""
         source = config.data.input
         if source not in regnet_inputs.INPUTS:
-            raise ValueError(
+            raise ConfigError(
                 f"config.data.input: expected one of {regnet_inputs.INPUTS}, got {source!r}"
             )
         val_split = config.data.val_split
@@ -382,7 +371,7 @@ class LiftNetTask:
         """
         quick_rig = config.flow.quick_rig
         if quick_rig not in ("", "random"):
-            raise ValueError(f"config.flow.quick_rig: expected '' or 'random', got {quick_rig!r}")
+            raise ConfigError(f"config.flow.quick_rig: expected '' or 'random', got {quick_rig!r}")
         rig = pipeline.rig_of(config.data)
         # Random rigs already show every view; loaded datasets cannot be re-rendered.
         views_all = (None, "random", "any")
@@ -411,9 +400,17 @@ class LiftNetTask:
         ratios = jax.jit(losses.bone_ratios)(poses)
         return jnp.mean(ratios, axis=0).astype(jnp.float32)
 
+    def prepare(self, config, workdir, key, train) -> ml_collections.ConfigDict:
+        """The run's stand-in prior, fitted once into the workdir (`flow_task.prepare_prior`);
+        `key` is `init_state`'s, so the prior is the one `init_state` alone would fit."""
+        _, k_flow = jax.random.split(key)
+        views = lambda: frame_points(self.prior_views(config, train), config.flow.frame)
+        return prepare_prior(config, workdir, k_flow, views, "LiftNet", warn=False)
+
     def init_state(self, config, key, train) -> tuple[TrainState, Callable]:
         """(state, step): a fresh LiftNet, optimizer, flow prior and bone prior, and the
-        `train_step` bound to the network and settings."""
+        `train_step` bound to the network and settings. After `prepare` (as `loop.fit` calls
+        it) the prior is a file read; without it (an in-memory fit) the stand-in is fitted."""
         k_init, k_flow = jax.random.split(key)
         prior = self.flow_prior(config, k_flow, train)
         return self.make_state(config, k_init, prior, self.bone_prior(config, train))
@@ -440,12 +437,13 @@ class LiftNetTask:
     def predict_dataset(
         model: liftnet.LiftNet, state: TrainState, data: dict, batch_size: int
     ) -> np.ndarray:
-        """Lifted poses of a whole dataset, in fixed-size (padded) jitted batches."""
+        """Lifted poses of a whole dataset, in fixed-size (padded) jitted batches: the
+        readers' lift (`inference.lift_batches`; one compilation per network and batch size,
+        the network being the jitted function's static part)."""
         n = data["x2d"].shape[0]
-        return padded_batches.map_batches(
-            lambda b: _jit_predict(model, state.params, b["x2d"], b["cam"]),
-            {"x2d": data["x2d"], "cam": data["cam"]},
-            max(1, min(int(batch_size), n)),
+        network = LoadedNetwork(model, {"params": state.params})
+        return inference.lift_batches(
+            network, data["x2d"], data["cam"], max(1, min(int(batch_size), n))
         )
 
     def evaluate(self, state: TrainState, data: dict, config: ml_collections.ConfigDict):
@@ -460,8 +458,6 @@ class LiftNetTask:
     def finalize(self, state, workdir, config, train, val) -> None:
         """Write `liftnet_lifted.png`: a few lifted poses (2D input, 3D front and side views,
         the ground truth dashed) from the validation set (the training set without one)."""
-        from epoch_jax import viz
-
         data = val if val is not None else train
         n = data["x2d"].shape[0]
         pick = np.linspace(0, n - 1, min(_NUM_PNG_ROWS, n)).astype(int)

@@ -56,12 +56,26 @@ import ml_collections
 import numpy as np
 import optax
 
-from epoch_jax import camera, cycle, flows, imaging, losses, metrics, padded_batches, rle, skeleton
+from epoch_jax import (
+    camera,
+    cycle,
+    flows,
+    imaging,
+    losses,
+    metrics,
+    padded_batches,
+    rle,
+    skeleton,
+    viz,
+)
 from epoch_jax.data import pipeline
+from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet, resnet
 from epoch_jax.training.flow_task import (  # noqa: F401 (NoFlowPriorWarning: re-exported)
     NoFlowPriorWarning,
+    is_standin,
     make_optimizer,
+    prepare_prior,
     prior_for,
 )
 from epoch_jax.training.state import TrainState
@@ -238,12 +252,19 @@ class RegNetTask:
         """The frozen prior for L_NF, or None when the term is off (module docstring)."""
         prior = prior_for(config, key, train["x2d"], "RegNet", warn=True)
         if prior is not None and flows.prior_frame(prior) != "image":
-            raise ValueError(
+            raise ConfigError(
                 f"config.flow.workdir={config.flow.workdir}: RegNet scores its crops' 2D as they "
                 f"are and needs a prior of image-plane poses, got a {flows.prior_frame(prior)!r} "
                 "(train one with --config.flow.frame=image)"
             )
         return prior
+
+    def prepare(self, config, workdir, key, train) -> ml_collections.ConfigDict:
+        """The run's stand-in prior, fitted once into the workdir (`flow_task.prepare_prior`)
+        with `init_state`'s key for it."""
+        _, _, k_flow = jax.random.split(key, 3)
+        x2d = lambda: train["x2d"]
+        return prepare_prior(config, workdir, k_flow, x2d, "RegNet", warn=True)
 
     def init_state(self, config: ml_collections.ConfigDict, key: jax.Array, train: dict):
         """(state, step): a fresh RegNet (encoder weights from config.encoder.weights_path if
@@ -347,8 +368,11 @@ class RegNetTask:
             "mu_h_crop_px": settings.mu_h,
             "crop_size": settings.crop_size,
             "encoder_weights": config.encoder.weights_path or "random init",
-            "flow_prior": config.flow.workdir
-            or ("quick stand-in" if state.extra["flow_prior"] is not None else "none"),
+            "flow_prior": (
+                "quick stand-in"
+                if is_standin(config, workdir)
+                else config.flow.workdir or ("none" if state.extra["flow_prior"] is None else "?")
+            ),
         }
         (workdir / SUMMARY_JSON).write_text(json.dumps(summary, indent=2) + "\n")
         n = min(int(config.regnet.num_predictions_png), len(data["x2d"]))
@@ -359,7 +383,7 @@ class RegNetTask:
                 model, settings, state, subset, self.eval_batch_size(config, data)
             )
             gt = imaging.full_to_crop_px(subset["x2d"], subset["box"], settings.crop_size)
-            plot_predictions(
+            viz.crop_predictions_png(
                 workdir / PREDICTIONS_PNG, np.asarray(subset["image"]), gt, pred["pred_crop_px"]
             )
         _log.info("RegNet summary written to %s: %s", workdir / SUMMARY_JSON, summary)
@@ -372,30 +396,3 @@ def _check_crops(data: dict, crop_size: int, split: str) -> None:
             f"data[{split!r}]['image']: expected (N, {crop_size}, {crop_size}, 3) crops "
             f"(config.data.crop_size), got {shape}"
         )
-
-
-def plot_predictions(path, crops: np.ndarray, gt: np.ndarray, pred: np.ndarray) -> None:
-    """PNG of crops with the ground-truth (white, dashed) and predicted 2D poses, crop px."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from epoch_jax import viz
-
-    n = len(crops)
-    cols = min(n, 8)
-    rows = -(-n // cols)
-    fig = Figure(figsize=(2.0 * cols, 2.1 * rows))
-    FigureCanvasAgg(fig)
-    size = crops.shape[1]
-    for i in range(n):
-        ax = fig.add_subplot(rows, cols, i + 1)
-        ax.imshow(crops[i], extent=(0, size, size, 0))
-        viz.plot_skeleton_2d(ax, gt[i], color="white", linestyle="--", alpha=0.8)
-        viz.plot_skeleton_2d(ax, pred[i])
-        ax.set_aspect("equal", adjustable="box")  # the crop's frame, not the poses' limits
-        ax.set_xlim(0, size)
-        ax.set_ylim(size, 0)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.suptitle("RegNet: predicted 2D (coloured) vs ground truth (white dashed)")
-    fig.savefig(path, dpi=80)
