@@ -59,8 +59,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/cameras.p
 
 import cameras as camera_bench
 
-from epoch_jax import keypoints, skeleton
-from epoch_jax.data import augment, cameras, mocap, render
+from epoch_jax import keypoints
+from epoch_jax.data import augment, cameras, mocap, render, synthetic
 
 ANKLE_HEIGHT_SHARE = 0.039  # of stature (Drillis & Contini; Winter, Fig. 4.1)
 _SPINE_TO_HEAD = (6, 7, 8, 9)  # bones pelvis -> spine -> thorax -> neck/nose -> head top
@@ -93,10 +93,8 @@ def stature_mm(lengths: np.ndarray) -> np.ndarray:
 
 def body_types(poses: np.ndarray) -> dict[str, np.ndarray]:
     """{body: (N, 16) bone lengths} for (N, 17, 3) poses (`BODIES`, module docstring)."""
-    own = augment.symmetric_lengths(augment.bone_lengths(poses))
-    h36m = augment.symmetric_lengths(
-        skeleton.BONE_RATIO_PRIOR[None].astype(np.float64) * own.mean(1, keepdims=True)
-    )
+    own = augment.symmetric_lengths(synthetic.bone_lengths(poses))
+    h36m = augment.reference_lengths(own)
     out = {"own": own, "h36m": h36m}
     for name, (group, factor) in BODY_GROUP_SCALES.items():
         lengths = h36m.copy()
@@ -153,7 +151,7 @@ def build_rows(poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0) -> d
     and, given `unseen` poses, `unseen_<cameras>`. Deterministic given `seed`."""
     rows = {}
     for body, lengths in body_types(poses).items():
-        shaped = augment._ground_like(augment.retarget(poses, lengths), poses)
+        shaped = augment.reground(augment.retarget(poses, lengths), poses)
         for which in CAMERA_SETS:
             rows[f"{body}_{which}"] = _through(shaped, which, seed)
     rng = np.random.default_rng([seed, 8])

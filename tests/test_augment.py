@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from epoch_jax import keypoints, losses, skeleton
-from epoch_jax.data import augment, mocap, pipeline
+from epoch_jax.data import augment, mocap, pipeline, synthetic
 from epoch_jax.training import liftnet_task
 from tests.fixtures_keypoints import DEV_NPZ
 
@@ -35,7 +35,7 @@ def test_retarget_keeps_every_direction_and_sets_the_lengths(dev_poses):
     rng = np.random.default_rng(0)
     lengths = rng.uniform(50.0, 500.0, (len(dev_poses), 16))
     out = augment.retarget(dev_poses, lengths)
-    np.testing.assert_allclose(augment.bone_lengths(out), lengths, rtol=1e-5)
+    np.testing.assert_allclose(synthetic.bone_lengths(out), lengths, rtol=1e-5)
     np.testing.assert_allclose(_directions(out), _directions(dev_poses), atol=1e-5)
     np.testing.assert_array_equal(out[:, 0], dev_poses[:, 0])
 
@@ -54,7 +54,7 @@ def test_sampled_bodies_are_symmetric_and_span_short_and_tall_adults(dev_poses):
     off = augment.default_proportions_config()
     off.reference_prob, off.stature = 0.0, False
     same = augment.sample_lengths(np.random.default_rng(3), dev_poses, off)
-    mean_lr = augment.symmetric_lengths(augment.bone_lengths(dev_poses))
+    mean_lr = augment.symmetric_lengths(synthetic.bone_lengths(dev_poses))
     np.testing.assert_allclose(same, mean_lr, rtol=1e-9)
 
 
@@ -62,7 +62,7 @@ def test_angle_perturbation_keeps_bone_lengths_and_stays_inside_its_limits(dev_p
     rng = np.random.default_rng(0)
     out = augment.perturb_angles(rng, dev_poses, prob=0.8, max_deg=90.0, symmetric_prob=0.3)
     np.testing.assert_allclose(
-        augment.bone_lengths(out), augment.bone_lengths(dev_poses), rtol=1e-5, atol=1e-3
+        synthetic.bone_lengths(out), synthetic.bone_lengths(dev_poses), rtol=1e-5, atol=1e-3
     )
     angles = augment.joint_angles(out)
     assert augment.within_limits(angles, augment.LIMIT_TOL_DEG).all()
@@ -92,7 +92,7 @@ def test_postures_make_sitting_and_arms_in_front_common(dev_poses):
     assert sit1 > 2 * sit0 and sit1 > 0.12, (sit0, sit1)
     assert front1 > 1.5 * front0 and front1 > 0.1, (front0, front1)
     np.testing.assert_allclose(
-        augment.bone_lengths(out), augment.bone_lengths(dev_poses), rtol=1e-5, atol=1e-3
+        synthetic.bone_lengths(out), synthetic.bone_lengths(dev_poses), rtol=1e-5, atol=1e-3
     )
     assert augment.within_limits(augment.joint_angles(out), augment.LIMIT_TOL_DEG).all()
 
@@ -116,7 +116,7 @@ def test_joint_placement_moves_only_the_named_joints_within_their_ranges(dev_pos
     still = [j for j in range(17) if j not in moved]
     np.testing.assert_array_equal(out[:, still], dev_poses[:, still])
     shift = np.linalg.norm(out - dev_poses, axis=-1)
-    lengths = augment.bone_lengths(dev_poses)
+    lengths = synthetic.bone_lengths(dev_poses)
     r = augment.PLACEMENT_RANGES
     bound_hip = np.hypot(
         max(map(abs, r["hip_width"])) * lengths[:, [0, 3]].mean(1),
@@ -146,7 +146,7 @@ def test_the_pipeline_augments_the_training_role_only():
     assert len(train["x2d"]) == 3 * (n_train + n_syn) - 0  # the any rig keeps every pair
     assert len(train0["x2d"]) == n_train
     # Bodies differ between the copies of one pose.
-    ratios = augment.bone_lengths(train["y3d"][:3])
+    ratios = synthetic.bone_lengths(train["y3d"][:3])
     assert np.ptp(ratios, axis=0).max() > 5.0
     val, val0 = pipeline.make_lifting_data(cfg, "val"), pipeline.make_lifting_data(plain, "val")
     np.testing.assert_array_equal(val["y3d"], val0["y3d"])

@@ -161,7 +161,7 @@ def test_bodies_benchmark_rows_ratios_and_body_lengths(npz, run, tmp_path, capsy
     hips = list(augment.BONE_GROUPS["hip_width"])
     np.testing.assert_allclose(types["hips_wide"][:, hips], 1.25 * types["h36m"][:, hips])
     rows = bodies.build_rows(poses, None)
-    got = augment.bone_lengths(rows["limbs_long_rig"]["y3d"])
+    got = synthetic.bone_lengths(rows["limbs_long_rig"]["y3d"])
     want = types["limbs_long"][rows["limbs_long_rig"]["frame"]]
     np.testing.assert_allclose(got, want, rtol=1e-4)
 

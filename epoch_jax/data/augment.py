@@ -30,6 +30,8 @@ import ml_collections
 import numpy as np
 
 from epoch_jax import skeleton
+from epoch_jax.data.cameras import axis_angle_to_matrix, rotation_between
+from epoch_jax.data.synthetic import bone_lengths
 from epoch_jax.errors import ConfigError
 
 _PARENTS = np.asarray(skeleton.PARENTS)
@@ -254,34 +256,6 @@ def within_limits(angles: dict[str, np.ndarray], tol_deg: float = 0.0) -> np.nda
     return np.logical_and.reduce(list(_inside(angles, tol_deg).values()))
 
 
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) the smallest rotations taking unit vectors a to b (N, 3) (Rodrigues)."""
-    v = np.cross(a, b)
-    c = _dot(a, b)
-    vx = np.zeros((*a.shape[:-1], 3, 3))
-    vx[..., 0, 1], vx[..., 0, 2], vx[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    vx = vx - np.swapaxes(vx, -1, -2)
-    # 1 / (1 + c) blows up for opposite vectors; those are never asked for here (angle changes
-    # are bounded by `angle_max_deg` < 180), the guard only keeps it finite.
-    k = 1.0 / np.maximum(1.0 + c, 1e-9)
-    return np.eye(3) + vx + (vx @ vx) * k[..., None, None]
-
-
-def _axis_rotation(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations by `angle_rad` (N,) about unit `axis` (N, 3)."""
-    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    C = 1.0 - c
-    return np.stack(
-        [
-            np.stack([c + x * x * C, x * y * C - z * s, x * z * C + y * s], -1),
-            np.stack([y * x * C + z * s, c + y * y * C, y * z * C - x * s], -1),
-            np.stack([z * x * C - y * s, z * y * C + x * s, c + z * z * C], -1),
-        ],
-        -2,
-    )
-
-
 def _rotate_subtree(p: np.ndarray, pivot: int, joints, R: np.ndarray) -> np.ndarray:
     out = p.copy()
     idx = list(joints)
@@ -298,12 +272,6 @@ def _reflect(value: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- proportions
-def bone_lengths(poses: np.ndarray) -> np.ndarray:
-    """(N, 17, 3) -> (N, 16) lengths of `skeleton.BONES`."""
-    p = np.asarray(poses, np.float64)
-    return np.linalg.norm(p[:, _CHILDREN] - p[:, _BONE_PARENTS], axis=-1)
-
-
 def retarget(poses: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Poses with every bone's direction kept and its length set: (N, 17, 3), (N, 16) mm ->
     (N, 17, 3) float32. The pelvis stays where it is; a zero-length bone keeps its child on
@@ -347,6 +315,14 @@ def symmetric_lengths(lengths: np.ndarray) -> np.ndarray:
     return out
 
 
+def reference_lengths(lengths: np.ndarray) -> np.ndarray:
+    """(N, 16) Human3.6M's mean proportions (`skeleton.BONE_RATIO_PRIOR`) at the mean bone
+    length of each of (N, 16) bodies; left and right equal (the prior's ratios differ in their
+    6th digit)."""
+    mean = np.asarray(lengths, np.float64).mean(axis=1, keepdims=True)
+    return symmetric_lengths(skeleton.BONE_RATIO_PRIOR[None].astype(np.float64) * mean)
+
+
 def sample_lengths(rng: np.random.Generator, poses: np.ndarray, cfg) -> np.ndarray:
     """(N, 16) bone lengths of new bodies for (N, 17, 3) poses (`default_proportions_config`).
 
@@ -360,10 +336,7 @@ def sample_lengths(rng: np.random.Generator, poses: np.ndarray, cfg) -> np.ndarr
     spread = float(cfg["spread"])
     own = symmetric_lengths(bone_lengths(poses))
     n = own.shape[0]
-    # Human3.6M's ratios differ left to right in their 6th digit: averaged as well.
-    ref = symmetric_lengths(
-        skeleton.BONE_RATIO_PRIOR[None].astype(np.float64) * own.mean(axis=1, keepdims=True)
-    )
+    ref = reference_lengths(own)
     use_ref = rng.random(n) < float(cfg["reference_prob"])
     base = np.where(use_ref[:, None], ref, own)
     log_scale = np.zeros_like(base)
@@ -379,7 +352,7 @@ def sample_lengths(rng: np.random.Generator, poses: np.ndarray, cfg) -> np.ndarr
     return lengths
 
 
-def _ground_like(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+def reground(new: np.ndarray, old: np.ndarray) -> np.ndarray:
     """`new` moved vertically so that its lowest joint is as high as `old`'s (a re-shaped or
     re-posed body keeps standing on the floor it stood on)."""
     shift = old[:, :, 2].min(axis=1) - new[:, :, 2].min(axis=1)
@@ -418,7 +391,7 @@ def _propose(p: np.ndarray, joint: str, tag: str, delta: np.ndarray) -> np.ndarr
         d = _unit(p[:, subtree[0]] - p[:, pivot])
         names = (f"{joint}_flexion", f"{joint}_abduction")
         new = _swing(d, x, side * y, z, delta, names, hanging=True)
-        return _rotate_subtree(p, pivot, subtree, _rotation_between(d, new))
+        return _rotate_subtree(p, pivot, subtree, rotation_between(d, new))
     if joint in ("knee", "elbow"):
         left = tag == "l"
         if joint == "knee":
@@ -444,19 +417,19 @@ def _propose(p: np.ndarray, joint: str, tag: str, delta: np.ndarray) -> np.ndarr
         d = _unit(p[:, _THORAX] - p[:, _SPINE])
         names = ("trunk_flexion", "trunk_lateral")
         new = _swing(d, f["x"], f["y"], f["z"], delta, names, hanging=False)
-        out = _rotate_subtree(p, pivot, subtree, _rotation_between(d, new))
+        out = _rotate_subtree(p, pivot, subtree, rotation_between(d, new))
         # The twist: the upper body about the trunk axis, through the thorax.
         axis = _unit(out[:, _THORAX] - out[:, _SPINE])
         twist = _trunk_twist(out, axis)
         target = _reflect(twist + delta[:, 2], *JOINT_LIMITS_DEG["trunk_twist"])
-        R = _axis_rotation(axis, np.radians(target - twist))
+        R = axis_angle_to_matrix(axis * np.radians(target - twist)[:, None])
         return _rotate_subtree(out, _THORAX, subtree[1:], R)
     if joint == "head":
         pivot, subtree = _SUBTREES["head"]
         d = _unit(p[:, _HEAD] - p[:, _THORAX])
         names = ("head_flexion", "head_lateral")
         new = _swing(d, f["xs"], f["ys"], f["zs"], delta, names, hanging=False)
-        return _rotate_subtree(p, pivot, subtree, _rotation_between(d, new))
+        return _rotate_subtree(p, pivot, subtree, rotation_between(d, new))
     raise ValueError(f"unknown joint {joint!r}")
 
 
@@ -471,6 +444,15 @@ def _inside(angles: dict[str, np.ndarray], tol_deg: float) -> dict[str, np.ndarr
 # Numerical slack of the limit checks (degrees): a change folded onto a limit is recomputed
 # from the joints to within float error of it.
 LIMIT_TOL_DEG = 1e-3
+
+
+def _keeps_limits(proposal: np.ndarray, inside_before: dict, pick: np.ndarray) -> np.ndarray:
+    """(M,) bool: proposals (M, 17, 3) for the poses `pick` that keep every angle that was
+    inside its limits (`inside_before`, per angle (N,) bool) inside them."""
+    ok = np.ones(pick.size, bool)
+    for name, now in _inside(joint_angles(proposal), LIMIT_TOL_DEG).items():
+        ok &= now | ~inside_before[name][pick]
+    return ok
 
 
 def perturb_angles(
@@ -509,10 +491,7 @@ def perturb_angles(
             if not pick.size:
                 continue
             proposal = _propose(p[pick], joint, tag, delta[pick])
-            inside = _inside(joint_angles(proposal), LIMIT_TOL_DEG)
-            ok = np.ones(pick.size, bool)
-            for name, now in inside.items():
-                ok &= now | ~inside_before[name][pick]
+            ok = _keeps_limits(proposal, inside_before, pick)
             p[pick[ok]] = proposal[ok]
     return p.astype(np.float32)
 
@@ -559,7 +538,7 @@ def _set_angles(p, joint, tag, targets: dict[str, np.ndarray]) -> np.ndarray:
 def _upright_legs(new: np.ndarray, old: np.ndarray) -> np.ndarray:
     """`new` turned about its pelvis so that its mean hip -> foot direction is `old`'s."""
     legs = lambda q: _unit(q[:, [_LFOOT, _RFOOT]].mean(1) - q[:, [_LHIP, _RHIP]].mean(1))
-    R = _rotation_between(legs(new), legs(old))
+    R = rotation_between(legs(new), legs(old))
     return _rotate_subtree(new, _PELVIS, range(1, skeleton.NUM_JOINTS), R)
 
 
@@ -599,10 +578,7 @@ def set_postures(rng: np.random.Generator, poses: np.ndarray, prob: float) -> np
                     q = _set_angles(q, joint, tag, targets)
             if name == "bend":
                 q = _upright_legs(q, start)
-            inside = _inside(joint_angles(q), LIMIT_TOL_DEG)
-            ok = np.ones(pick.size, bool)
-            for angle, now in inside.items():
-                ok &= now | ~inside_before[angle][pick]
+            ok = _keeps_limits(q, inside_before, pick)
             p[pick[ok]] = q[ok]
     return p.astype(np.float32)
 
@@ -704,14 +680,14 @@ def augment(
     source = np.repeat(np.arange(poses.shape[0]), copies)
     out = np.asarray(poses, np.float32)[source]
     if float(b["spread"]) > 0.0:
-        out = _ground_like(retarget(out, sample_lengths(rng, out, b)), out)
+        out = reground(retarget(out, sample_lengths(rng, out, b)), out)
     if float(a["posture_prob"]) > 0.0:
-        out = _ground_like(set_postures(rng, out, float(a["posture_prob"])), out)
+        out = reground(set_postures(rng, out, float(a["posture_prob"])), out)
     if float(a["angle_prob"]) > 0.0:
         moved = perturb_angles(
             rng, out, float(a["angle_prob"]), float(a["angle_max_deg"]), float(a["symmetric_prob"])
         )
-        out = _ground_like(moved, out)
+        out = reground(moved, out)
     if float(a["mirror_prob"]) > 0.0:
         pick = rng.random(out.shape[0]) < float(a["mirror_prob"])
         out[pick] = mirror(out[pick])

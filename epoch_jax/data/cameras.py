@@ -313,12 +313,12 @@ def default_any_camera_config() -> ml_collections.ConfigDict:
     return cfg
 
 
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(n, 3, 3) the smallest rotations taking unit vectors a (n, 3) to b (n, 3)."""
     v = np.cross(a, b)
     cos = np.sum(a * b, -1)
     angle = np.arctan2(np.linalg.norm(v, axis=-1), cos)
-    return _axis_angle_to_matrix(
+    return axis_angle_to_matrix(
         angle[:, None] * v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
     )
 
@@ -361,7 +361,7 @@ def _sample_any(rng: np.random.Generator, pelvis: np.ndarray, radius: np.ndarray
     pixel = c + (1.0 - centre_bias) * (pixel - c)
     ray = np.concatenate([(pixel - c) / f, np.ones((n, 1))], -1)
     ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
-    R = _rotation_between(np.broadcast_to([0.0, 0.0, 1.0], (n, 3)), ray) @ R
+    R = rotation_between(np.broadcast_to([0.0, 0.0, 1.0], (n, 3)), ray) @ R
     t = -np.einsum("nij,nj->ni", R, centre)
     return f, c, R, t, size
 
@@ -447,7 +447,7 @@ def estimated_camera_noise_config() -> ml_collections.ConfigDict:
     return cfg
 
 
-def _axis_angle_to_matrix(v: np.ndarray) -> np.ndarray:
+def axis_angle_to_matrix(v: np.ndarray) -> np.ndarray:
     """(n, 3) axis * angle (radians) -> (n, 3, 3) by Rodrigues' formula."""
     angle = np.linalg.norm(v, axis=-1, keepdims=True)
     axis = np.where(angle > 1e-12, v / np.maximum(angle, 1e-12), np.array([1.0, 0.0, 0.0]))
@@ -478,7 +478,7 @@ def perturb_cameras(rng: np.random.Generator, cam: Camera, noise=None) -> Camera
     f = f * (1.0 + float(_cfg_get(noise, "focal_rel_std")) * rng.standard_normal((n, 1)))
     c = c + float(_cfg_get(noise, "principal_px_std")) * rng.standard_normal((n, 2))
     rot_std = np.radians(float(_cfg_get(noise, "rotation_deg_std")))
-    R = R @ _axis_angle_to_matrix(rot_std * rng.standard_normal((n, 3)))
+    R = R @ axis_angle_to_matrix(rot_std * rng.standard_normal((n, 3)))
     centre = centre + float(_cfg_get(noise, "translation_mm_std")) * rng.standard_normal((n, 3))
     t = -np.einsum("nij,nj->ni", R, centre)
     return Camera(
