@@ -316,15 +316,7 @@ def prepare_prior(
             )
         _log.info("%s: the run's stand-in flow prior from %s (fitted once)", who, out)
     else:
-        message = (
-            f"{who}: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
-            f"({int(fc.quick_steps)} steps on the training poses' 2D, fitted now and saved in "
-            f"{out}). For the real prior, train one (`python train.py --model=flow`) and set "
-            "--config.flow.workdir."
-        )
-        if warn:
-            warnings.warn(message, NoFlowPriorWarning, stacklevel=3)
-        _log.warning(message)
+        _warn_standin(who, fc, warn, f" and saved in {out}")
         prior = quick_flow_prior(x2d(), key, fc)
         out.mkdir(parents=True, exist_ok=True)
         flows.save_prior(out / flows.PRIOR_FILENAME, prior)
@@ -343,6 +335,19 @@ def is_standin(config: ml_collections.ConfigDict, workdir: str | os.PathLike) ->
 
 class NoFlowPriorWarning(UserWarning):
     """A model trains with a quick stand-in instead of a flow run's prior."""
+
+
+def _warn_standin(who: str, fc, warn: bool, saved: str = "") -> None:
+    """Log (and with `warn` raise as a `NoFlowPriorWarning`) that a stand-in is fitted now."""
+    message = (
+        f"{who}: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
+        f"({int(fc.quick_steps)} steps on the training poses' 2D, fitted now{saved}). For the "
+        "real prior, train one (`python train.py --model=flow`) and set --config.flow.workdir."
+    )
+    if warn:
+        # stacklevel 4: the caller of prepare_prior / prior_for, as before this helper.
+        warnings.warn(message, NoFlowPriorWarning, stacklevel=4)
+    _log.warning(message)
 
 
 def prior_for(
@@ -377,14 +382,7 @@ def prior_for(
         _log.info("%s: flow prior from %s (%s)", who, fc.workdir, prior.get("config"))
         return prior
     if int(fc.quick_steps) > 0:
-        message = (
-            f"{who}: config.flow.workdir is empty, so L_NF uses a QUICK STAND-IN flow prior "
-            f"({int(fc.quick_steps)} steps on the training poses' 2D, fitted now). For the real "
-            "prior, train one (`python train.py --model=flow`) and set --config.flow.workdir."
-        )
-        if warn:
-            warnings.warn(message, NoFlowPriorWarning, stacklevel=3)
-        _log.warning(message)
+        _warn_standin(who, fc, warn)
         return quick_flow_prior(x2d() if callable(x2d) else x2d, key, fc)
     raise ConfigError(
         "config.flow: L_NF needs a flow prior: set flow.workdir to a flow run, or "
