@@ -11,6 +11,7 @@ import pytest
 from epoch_jax import keypoints, losses, skeleton
 from epoch_jax.data import augment, mocap, pipeline, synthetic
 from epoch_jax.training import liftnet_task
+from tests import script_modules
 from tests.fixtures_keypoints import DEV_NPZ
 
 needs_dev = pytest.mark.skipif(not DEV_NPZ.exists(), reason="needs ../shared/data")
@@ -255,14 +256,7 @@ def test_missing_coco_keypoints_are_filled_like_a_detectors():
 
 
 def _liftnet_config(preset):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "configs" / "liftnet.py"
-    spec = importlib.util.spec_from_file_location("cfg_liftnet_augment", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config(preset)
+    return script_modules.config("liftnet", preset)
 
 
 def test_augmentation_is_off_in_the_paper_presets_and_the_release_and_on_in_anyone():

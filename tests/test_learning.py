@@ -7,22 +7,15 @@ supervised objective (the cycle plus L3D); the threshold leaves room for other B
 not for a network that does not learn.
 """
 
-import importlib.util
-from pathlib import Path
-
 import jax
 import pytest
 
 from epoch_jax.training import liftnet_task, loop
-
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "liftnet.py"
+from tests import script_modules
 
 
 def _config(supervision: str):
-    spec = importlib.util.spec_from_file_location("liftnet_config_learning", CONFIG)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    config = module.get_config("tiny")
+    config = script_modules.config("liftnet", "tiny")
     config.supervision = supervision
     config.data.num_train, config.data.num_val = 1024, 128
     config.model.dim_l = 64

@@ -34,6 +34,7 @@ from test_end_to_end import make_liftnet_run
 from epoch_jax import camera, cli, in_the_wild, keypoints, lift_video
 from epoch_jax.camera import Camera
 from epoch_jax.data.keypoint_files import Person
+from tests import script_modules
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = needs_dev
@@ -274,13 +275,7 @@ def test_python_m_entry_point(tmp_path):
 
 # ----------------------------------------------------------------------------- issue 25
 def _motion_fixtures():
-    import importlib.util
-
-    path = REPO / "benchmarks" / "motion_fixtures.py"
-    spec = importlib.util.spec_from_file_location("motion_fixtures", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return script_modules.benchmark("motion_fixtures")
 
 
 def _bvh_joints(path) -> np.ndarray:

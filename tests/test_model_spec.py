@@ -4,9 +4,6 @@ fields) still load and lift, migrated at read time."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -18,8 +15,7 @@ from epoch_jax.camera import Camera
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import liftnet
 from epoch_jax.training import liftnet_task
-
-_CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "liftnet.py"
+from tests import script_modules
 
 # A LiftNet run's config.json "config" as runs before issue 26 wrote it (the parts a reader
 # reads): `camera_model` at the top level, the cycle's `second_lift_root` under `model`, no
@@ -45,10 +41,7 @@ _OLD_FORMAT = {
 
 
 def _get_config(preset=None):
-    spec = importlib.util.spec_from_file_location("cfg_liftnet_spec", _CONFIGS)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config(preset)
+    return script_modules.config("liftnet", preset)
 
 
 @pytest.mark.parametrize("preset", [None, "paper", "mocap", "release", "pred", "tiny"])

@@ -8,9 +8,6 @@ here. Blender's and the Khronos validator's checks: tests/test_motion_tools.py.
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pygltflib
 import pytest
@@ -18,11 +15,9 @@ from scipy.spatial.transform import Rotation
 
 from epoch_jax import animation, motion_files, skeleton
 from epoch_jax.data import bvh
+from tests import script_modules
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-_spec = importlib.util.spec_from_file_location("motion_fixtures", BENCH / "motion_fixtures.py")
-fixtures = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fixtures)
+fixtures = script_modules.benchmark("motion_fixtures")
 needs_dev = pytest.mark.skipif(not fixtures.DEV_NPZ.exists(), reason="needs the dev mocap")
 T = 120
 

@@ -8,7 +8,6 @@ gltf-validator` in that folder). A short clip keeps Blender's part to a few seco
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
@@ -19,15 +18,12 @@ import numpy as np
 import pytest
 
 from epoch_jax import motion_files
+from tests import script_modules
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCH / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+_load = script_modules.benchmark
 
 
 @pytest.mark.skipif(shutil.which("blender") is None, reason="blender is not on the PATH")

@@ -6,18 +6,13 @@ Fixture: benchmarks/motion_fixtures.py `crossing_pair` (CMU dev mocap walking ac
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from epoch_jax import tracking
+from tests import script_modules
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-_spec = importlib.util.spec_from_file_location("motion_fixtures", BENCH / "motion_fixtures.py")
-fixtures = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fixtures)
+fixtures = script_modules.benchmark("motion_fixtures")
 pytestmark = pytest.mark.skipif(not fixtures.DEV_NPZ.exists(), reason="needs the dev mocap")
 N = 60
 
