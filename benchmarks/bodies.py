@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -226,25 +225,15 @@ def plot(path: str, results: dict) -> None:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workdir", action="append", default=[], help="LiftNet run (repeatable)")
-    ap.add_argument("--bundled", action="store_true", help="also the packaged model")
-    ap.add_argument("--data", default="../shared/data/cmu_mocap17_dev.npz", help="mocap npz")
-    ap.add_argument("--split", default="val")
+    camera_bench.model_arguments(ap, "bodies.json and bodies.png")
     ap.add_argument("--unseen-split", default="", help="a split of motion held out of training")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-poses", type=int, default=0, help="evenly spaced subset (0: all)")
-    ap.add_argument("--batch", type=int, default=512, help="poses per jitted lift")
-    ap.add_argument("--out", default="", help="folder for bodies.json and bodies.png")
     ap.add_argument("--make-holdout", default="", help="write the unseen-motion npz and exit")
     args = ap.parse_args(argv)
     if args.make_holdout:
         frames = write_motion_holdout(args.data, args.make_holdout)
         print(json.dumps({"holdout": args.make_holdout, "unseen_frames": frames}))
         return {"holdout": args.make_holdout, "unseen_frames": frames}
-    if not args.workdir and not args.bundled:
-        ap.error("expected at least one model: --workdir=RUN and/or --bundled")
-    if args.batch < 1 or args.max_poses < 0:
-        ap.error("--batch: expected >= 1; --max-poses: expected >= 0")
+    camera_bench.check_model_arguments(ap, args)
     t0 = time.perf_counter()
     models = camera_bench.load_models(args.workdir, args.bundled)
     poses, _ = camera_bench.load_poses(args.data, args.split, args.max_poses)
@@ -276,10 +265,7 @@ def main(argv=None) -> dict:
     results["wall_s"] = round(time.perf_counter() - t0, 1)
     print(markdown_table(results))
     if args.out:
-        os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, "bodies.json"), "w") as fh:
-            json.dump(results, fh, indent=1)
-        plot(os.path.join(args.out, "bodies.png"), results)
+        camera_bench.write_results(args.out, "bodies", results, plot)
     return results
 
 

@@ -421,23 +421,40 @@ def _json_row(values: dict, rig: dict, target: float | None) -> dict:
     return out
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def model_arguments(ap: argparse.ArgumentParser, outputs: str) -> None:
+    """The flags every model-on-mocap benchmark shares (this one and bodies.py)."""
     ap.add_argument("--workdir", action="append", default=[], help="LiftNet run (repeatable)")
     ap.add_argument("--bundled", action="store_true", help="also the packaged model")
     ap.add_argument("--data", default="../shared/data/cmu_mocap17_dev.npz", help="mocap npz")
     ap.add_argument("--split", default="val")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-poses", type=int, default=0, help="evenly spaced subset (0: all)")
-    ap.add_argument("--cameras-per-pose", type=int, default=2, help="per camera family")
     ap.add_argument("--batch", type=int, default=512, help="poses per jitted lift")
-    ap.add_argument("--aim-3dhp", action="store_true", help="aim the 3DHP cameras at the track")
-    ap.add_argument("--out", default="", help="folder for cameras.json and cameras.png")
-    args = ap.parse_args(argv)
+    ap.add_argument("--out", default="", help=f"folder for {outputs}")
+
+
+def check_model_arguments(ap: argparse.ArgumentParser, args) -> None:
     if not args.workdir and not args.bundled:
         ap.error("expected at least one model: --workdir=RUN and/or --bundled")
     if args.batch < 1 or args.max_poses < 0:
         ap.error("--batch: expected >= 1; --max-poses: expected >= 0")
+
+
+def write_results(out: str, stem: str, results: dict, plot_fn) -> None:
+    """`out/<stem>.json` and `out/<stem>.png` (`plot_fn(path, results)`)."""
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, f"{stem}.json"), "w") as fh:
+        json.dump(results, fh, indent=1)
+    plot_fn(os.path.join(out, f"{stem}.png"), results)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    model_arguments(ap, "cameras.json and cameras.png")
+    ap.add_argument("--cameras-per-pose", type=int, default=2, help="per camera family")
+    ap.add_argument("--aim-3dhp", action="store_true", help="aim the 3DHP cameras at the track")
+    args = ap.parse_args(argv)
+    check_model_arguments(ap, args)
 
     t0 = time.perf_counter()
     models = load_models(args.workdir, args.bundled)
@@ -466,10 +483,7 @@ def main(argv=None) -> dict:
     results["wall_s"] = round(time.perf_counter() - t0, 1)
     print(markdown_table(results))
     if args.out:
-        os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, "cameras.json"), "w") as fh:
-            json.dump(results, fh, indent=1)
-        plot(os.path.join(args.out, "cameras.png"), results)
+        write_results(args.out, "cameras", results, plot)
     return results
 
 
