@@ -181,6 +181,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.train.ckpt_every = 500
     config.train.keep_checkpoints = 2
     config.train.eval_batch_size = 1000
+    # Start from a trained LiftNet instead of a random one (fine-tuning; the optimizer starts
+    # fresh): '' = random init, "bundled" = the model in epoch_jax/pretrained/, else a LiftNet
+    # run's workdir. Its model config must equal config.model.
+    config.train.init_from = ""
 
     # Data parallelism over all local devices by default (docs/distributed.md).
     config.parallel = sharding.default_parallel_config()

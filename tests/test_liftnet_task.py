@@ -300,3 +300,25 @@ def test_a_run_owns_its_prior_and_a_resume_fits_none(run, monkeypatch, tmp_path)
     other.flow.quick_steps += 1
     with pytest.raises(ConfigError, match="stand-in flow prior was fitted with"):
         loop.fit(task, other, workdir, progress=False)
+
+
+def test_init_from_a_run_starts_from_its_params(run):
+    """`train.init_from`: fine-tuning starts from the run's newest params (optimizer fresh);
+    a run of another model is refused by name."""
+    task, config, state, workdir, _ = run
+    tuned = config.copy_and_resolve_references()
+    tuned.train.init_from = str(workdir)
+    train, _ = task.load_data(tuned)
+    start, _ = task.init_state(tuned, jax.random.key(7), train)
+    chex.assert_trees_all_close(start.params, state.params)
+    assert int(start.step) == 0
+    fresh, _ = task.init_state(config, jax.random.key(7), train)
+    assert not np.allclose(jax.tree.leaves(fresh.params)[0], jax.tree.leaves(state.params)[0])
+    other = tuned.copy_and_resolve_references()
+    other.model.dim_l = config.model.dim_l * 2
+    with pytest.raises(ValueError, match=r"init_from.*\['dim_l'\]"):
+        task.init_state(other, jax.random.key(7), train)
+    other.train.init_from = str(workdir / "nowhere")
+    other.model.dim_l = config.model.dim_l
+    with pytest.raises(ValueError, match="init_from"):
+        task.init_state(other, jax.random.key(7), train)

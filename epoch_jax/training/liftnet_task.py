@@ -317,6 +317,31 @@ def _lifting_split(data: Any, split: str) -> dict:
     return {"x2d": x2d, "y3d": y3d, "cam": cam}
 
 
+def initial_params(config, source: str, fresh: Any) -> Any:
+    """The params a fine-tuning run starts from (`config.train.init_from`): the bundled
+    model's ("bundled") or a LiftNet run's (its newest checkpoint), as float32, after checking
+    that they are a network of `config.model` (`fresh`: the random init's params)."""
+    try:
+        network, meta = inference.load_liftnet(None if source == "bundled" else source)
+    except FileNotFoundError as err:
+        raise ConfigError(f"config.train.init_from={source!r}: {err}") from None
+    want = liftnet.model_spec(config)
+    if meta["model_config"] != want:
+        diff = sorted(k for k in want if meta["model_config"].get(k) != want[k])
+        raise ConfigError(
+            f"config.train.init_from={source!r}: its model differs from config.model in {diff} "
+            f"({ {k: meta['model_config'].get(k) for k in diff} } against "
+            f"{ {k: want[k] for k in diff} }); set those config.model fields to match"
+        )
+    params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), network.variables["params"])
+    if jax.tree.structure(params) != jax.tree.structure(fresh) or any(
+        a.shape != b.shape for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(fresh))
+    ):
+        raise ConfigError(f"config.train.init_from={source!r}: its parameters do not fit")
+    _log.info("LiftNet: starting from %s (step %s)", source, meta.get("step"))
+    return params
+
+
 class LiftNetTask:
     """LiftNet as a `training.task.Task` (stateless)."""
 
@@ -413,7 +438,11 @@ class LiftNetTask:
         it) the prior is a file read; without it (an in-memory fit) the stand-in is fitted."""
         k_init, k_flow = jax.random.split(key)
         prior = self.flow_prior(config, k_flow, train)
-        return self.make_state(config, k_init, prior, self.bone_prior(config, train))
+        state, step = self.make_state(config, k_init, prior, self.bone_prior(config, train))
+        source = str(config.train.get("init_from", "") or "")
+        if source:
+            state = state.replace(params=initial_params(config, source, state.params))
+        return state, step
 
     @staticmethod
     def make_state(config, key, prior, bone_prior) -> tuple[TrainState, Callable]:
