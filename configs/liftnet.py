@@ -22,11 +22,12 @@
 - "mocap": the mocap npz at `--config.data.path` rendered through the four Human3.6M cameras
   (the placement protocol of `data/render.py`), its train / val splits; a full-size stand-in
   prior (below); otherwise the default's settings.
-- "release": the model bundled in epoch_jax/pretrained/ (MODEL_CARD.md): the CMU dev mocap,
-  every subject, through cameras as people have them, half through the COCO-detector route,
-  detector-like 2D noise, 8,000 steps.
-- "anyone": issue 24's recipe for any person (3D augmentation of bodies, postures and joint
-  placement, detector-grade 2D, the band bone prior), not bundled: BENCHMARKS.md.
+- "release": the first stage of the bundled model: the CMU dev mocap, every subject, through
+  cameras as people have them, half through the COCO-detector route, detector-like 2D noise,
+  8,000 steps.
+- "anyone": the second stage, the model bundled in epoch_jax/pretrained/ (MODEL_CARD.md): the
+  "release" run (`train.init_from`) fine-tuned for 4,000 steps on its poses augmented for any
+  person (other bodies, postures, joint angles, mirror images: data/augment.py).
 - "pred": LiftNet on RegNet's estimates (the paper's "Pred" rows).
 - "tiny": a seconds-long smoke run (tests).
 
@@ -244,30 +245,25 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.train.eval_every = 2000
         config.train.ckpt_every = 2000
     elif arg == "anyone":
-        # Issue 24's recipe for any person, not yet bundled (BENCHMARKS.md, "A lifter for
-        # anyone": its twin narrows the body-type ratios but is worse on ordinary bodies in
-        # absolute terms at this budget): the release preset with detector-grade 2D
-        # (per-joint noise, left-right swaps, missing COCO keypoints filled in) and its 3D
-        # poses augmented before rendering (each pose 8 times, each copy with its own body,
-        # posture, joint angles, mirror image and joint placement, then its own camera); the
-        # band bone prior; L_limbs 10x the supplementary's weight, which kept it out of the
-        # depth-flipped lift the ablations settled in. These are the settings of the measured
-        # twin (`twin2`); the band's left-right term (bone_symmetry = 1) and placement 0.25
-        # started flipped in both runs tried.
+        # The bundled model (MODEL_CARD.md; BENCHMARKS.md, "A lifter for anyone"): a `release`
+        # run fine-tuned on its 3D poses augmented before rendering, each pose 8 times, each
+        # copy with its own body (an adult population at 0.75x its spreads), posture, joint
+        # angles and mirror image, then its own camera. From the plain-data model, because
+        # training on the augmented poses from a random init settled in a depth-flipped lift
+        # or stayed worse on every body; the data bone prior (the augmented poses' mean
+        # ratios), because the band let the ratios drift through high and wide cameras; L_limbs
+        # 10x the supplementary's weight, the term that tells the flipped lift apart.
         config = get_config("release")
-        config.data.noise_2d.joint_profile = "detector"
-        config.data.noise_2d.swap_prob = 0.01
-        config.data.coco_missing_prob = 0.02
+        config.train.init_from = "workdirs/release"  # `--config=configs/liftnet.py:release`
+        config.train.steps = 4000
+        config.optim.lr = 3e-4
         config.data.cameras_per_pose = 1
         config.data.augment.copies = 8
         config.data.augment.posture_prob = 0.25
         config.data.augment.angle_prob = 0.25
         config.data.augment.angle_max_deg = 40.0
         config.data.augment.mirror_prob = 0.5
-        config.data.augment.placement = 0.5
-        config.data.proportions.spread = 1.5
-        config.loss.bone_prior = "range"
-        config.loss.bone_symmetry = 0.0
+        config.data.proportions.spread = 0.75
         config.loss.w_limbs = 1.0
     elif arg == "pred":
         # The paper's "Pred" setting: LiftNet on RegNet's 2D and cameras

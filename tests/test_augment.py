@@ -265,15 +265,25 @@ def test_augmentation_is_off_in_the_paper_presets_and_the_release_and_on_in_anyo
         assert not augment.is_active(cfg.data.augment, cfg.data.proportions), preset
         assert cfg.data.noise_2d.joint_profile == "uniform" and cfg.data.noise_2d.swap_prob == 0
         assert cfg.data.coco_missing_prob == 0 and cfg.loss.bone_prior in ("h36m", "data")
+    # "anyone" (the bundled model): a release run fine-tuned on augmented poses.
     anyone = _liftnet_config("anyone")
     assert augment.is_active(anyone.data.augment, anyone.data.proportions)
-    assert anyone.loss.bone_prior == "range" and anyone.data.noise_2d.joint_profile == "detector"
-    settings = liftnet_task.settings_from_config(anyone)
-    assert settings.joint_noise is not None and settings.noise_2d[3] > 0
-    assert settings.bone_symmetry == 0.0
+    assert anyone.data.augment.mirror_prob > 0 and anyone.data.proportions.spread > 0
+    assert anyone.train.init_from == "workdirs/release" and anyone.optim.lr < 1e-3
+    assert anyone.loss.bone_prior == "data" and anyone.data.noise_2d.joint_profile == "uniform"
     # The rest of "anyone" is the release preset.
     release = _liftnet_config("release")
-    assert anyone.data.path == release.data.path and anyone.train.steps == release.train.steps
+    assert anyone.data.path == release.data.path and anyone.data.rig == release.data.rig
+    assert anyone.data.noise_2d.to_dict() == release.data.noise_2d.to_dict()
+    assert (anyone.model.to_dict(), anyone.flow.quick_steps) == (
+        release.model.to_dict(),
+        release.flow.quick_steps,
+    )
+    # The issue-24 options beyond it are still reachable (the band prior's settings).
+    band = _liftnet_config("anyone")
+    band.loss.bone_prior, band.data.noise_2d.joint_profile = "range", "detector"
+    settings = liftnet_task.settings_from_config(band)
+    assert settings.joint_noise is not None and settings.bone_symmetry == 1.0
 
 
 def test_swaps_do_not_change_the_noise_of_runs_without_them():
