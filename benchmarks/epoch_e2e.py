@@ -76,7 +76,7 @@ def build_params(encoder: str, dim_l: int, seed: int = 0) -> end_to_end.EpochPar
     with warnings.catch_warnings():  # random weights on purpose: speed does not depend on them
         warnings.filterwarnings("ignore", message=".*RANDOMLY INITIALISED")
         _, variables = regnet.init_regnet(enc_cfg, k_reg)
-    reg = end_to_end.RegNetParams(
+    reg = end_to_end.regnet_params(
         {"params": variables["params"], "batch_stats": variables["batch_stats"]},
         {"stage_sizes": stages, "width": width},
         {

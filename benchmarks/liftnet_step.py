@@ -178,7 +178,7 @@ def lift_throughput(step, state, batch, n: int, dtype: str = "float32") -> dict:
         state.params, {k: getattr(model, k) for k in liftnet.MODEL_ARGS}
     )
     if dtype != "float32":
-        params = _inference_dtype_module().liftnet_params(params, dtype)
+        params = _inference_dtype_module().with_dtype(params, dtype)
     reps = -(-n // batch["x2d"].shape[0])
     tile = lambda a: jnp.concatenate([a] * reps)[:n]
     x2d, cam = tile(batch["x2d"]), jax.tree.map(tile, batch["cam"])

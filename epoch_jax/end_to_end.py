@@ -46,6 +46,7 @@ from epoch_jax import camera, imaging, inference
 from epoch_jax.camera import Camera
 from epoch_jax.errors import ConfigError
 from epoch_jax.models import regnet, resnet
+from epoch_jax.models.loaded import LoadedNetwork
 from epoch_jax.run_files import CHECKPOINT_DIR, restore_run
 
 # Exact float32 sums for the crop's weight matrices: on GPU the default precision of a
@@ -62,66 +63,33 @@ SETTINGS_FIELDS = ("crop_size", "mu_h", "depth_ref_mm", "attention")
 
 
 # ----------------------------------------------------------------------------- parameters
-@jax.tree_util.register_pytree_node_class
-class RegNetParams:
-    """RegNet's variables and the static config inference needs.
+# A loaded RegNet: `models.loaded.LoadedNetwork` with a float32 `RegNet` as its module and the
+# run's `SETTINGS_FIELDS` as its settings (`regnet_params`).
+RegNetParams = LoadedNetwork
 
-    Attributes:
-      variables: {"params": the network's params, "batch_stats": BatchNorm statistics}.
-      model_config: {"stage_sizes": tuple, "width": int} (the encoder, `MODEL_FIELDS`).
-      settings: {"crop_size": int, "mu_h": float (crop px per Psi unit), "depth_ref_mm":
-        float, "attention": bool} (`SETTINGS_FIELDS`, as the run trained).
+
+def regnet_params(variables: Any, model_config: dict, settings: dict) -> LoadedNetwork:
+    """The `RegNetParams` of RegNet `variables` ({"params", "batch_stats"}), the encoder's
+    `model_config` ({"stage_sizes", "width"}, `MODEL_FIELDS`) and the run's inference
+    `settings` ({"crop_size": int, "mu_h": float crop px per Psi unit, "depth_ref_mm": float,
+    "attention": bool}, `SETTINGS_FIELDS`).
+
+    The module computes in float32 and has no decoder template pose: the template only sets
+    the bias *initialiser* (`init`), and building it (a jnp rotation) inside a jitted caller
+    would be traced.
     """
-
-    __slots__ = ("model_config", "settings", "variables")
-
-    def __init__(self, variables: Any, model_config: dict, settings: dict):
-        self.variables = variables
-        self.model_config = {
-            "stage_sizes": tuple(int(v) for v in model_config["stage_sizes"]),
-            "width": int(model_config["width"]),
-        }
-        self.settings = {
-            "crop_size": int(settings["crop_size"]),
-            "mu_h": float(settings["mu_h"]),
-            "depth_ref_mm": float(settings["depth_ref_mm"]),
-            "attention": bool(settings["attention"]),
-        }
-
-    def tree_flatten(self):
-        aux = (tuple(sorted(self.model_config.items())), tuple(sorted(self.settings.items())))
-        return (self.variables,), aux
-
-    @classmethod
-    def tree_unflatten(cls, aux, children):
-        # Bypass __init__: under jit the leaves are tracers, and the aux is already clean.
-        obj = object.__new__(cls)
-        obj.variables = children[0]
-        obj.model_config, obj.settings = dict(aux[0]), dict(aux[1])
-        return obj
-
-    @property
-    def crop_size(self) -> int:
-        return self.settings["crop_size"]
-
-    @property
-    def mu_h(self) -> float:
-        return self.settings["mu_h"]
-
-    def model(self) -> regnet.RegNet:
-        """The float32 `RegNet` these parameters belong to, for `apply`.
-
-        Without the decoder's template pose: it only sets the bias *initialiser* (`init`),
-        and building it (a jnp rotation) inside a jitted caller would be traced.
-        """
-        return regnet.RegNet(
-            stage_sizes=self.model_config["stage_sizes"],
-            width=self.model_config["width"],
-            dtype=jnp.float32,
-        )
-
-    def __repr__(self) -> str:
-        return f"RegNetParams({self.model_config}, {self.settings})"
+    module = regnet.RegNet(
+        stage_sizes=tuple(int(v) for v in model_config["stage_sizes"]),
+        width=int(model_config["width"]),
+        dtype=jnp.float32,
+    )
+    clean = {
+        "crop_size": int(settings["crop_size"]),
+        "mu_h": float(settings["mu_h"]),
+        "depth_ref_mm": float(settings["depth_ref_mm"]),
+        "attention": bool(settings["attention"]),
+    }
+    return LoadedNetwork(module, variables, clean)
 
 
 class EpochParams(NamedTuple):
@@ -174,7 +142,7 @@ def load_regnet(workdir: str | os.PathLike, step: int | None = None):
             "(params with 'net', batch_stats)"
         ) from None
     variables = jax.tree.map(jnp.asarray, {"params": net, "batch_stats": batch_stats})
-    params = RegNetParams(variables, model_config, settings)
+    params = regnet_params(variables, model_config, settings)
     _check_params(params, workdir)
     meta = {
         "step": int(restored.step),
@@ -186,9 +154,9 @@ def load_regnet(workdir: str | os.PathLike, step: int | None = None):
 
 
 def _check_params(params: RegNetParams, workdir: Path) -> None:
-    s = params.crop_size
+    s = params.settings["crop_size"]
     expected = jax.eval_shape(
-        params.model().init,
+        params.module.init,
         jax.random.key(0),
         jnp.zeros((1, s, s, 3), jnp.float32),
         jnp.zeros((1, regnet.NUM_INTRINSICS_FEATURES), jnp.float32),
@@ -383,7 +351,7 @@ def _check_inputs(images, boxes, image_sizes):
 
 
 def _check_regnet_params(params) -> None:
-    if not isinstance(params, RegNetParams):
+    if not (isinstance(params, LoadedNetwork) and isinstance(params.module, regnet.RegNet)):
         raise TypeError(
             f"params: expected the RegNetParams of `load_regnet`, got {type(params).__name__}"
         )
@@ -402,7 +370,7 @@ def regnet_estimate(images, boxes, image_sizes, params: RegNetParams) -> RegNetE
     """
     _check_regnet_params(params)
     images, boxes, image_sizes = _check_inputs(images, boxes, image_sizes)
-    crops = crop_images(images, boxes, params.crop_size, image_sizes=image_sizes)
+    crops = crop_images(images, boxes, params.settings["crop_size"], image_sizes=image_sizes)
     return regnet_from_crops(crops, boxes, image_sizes, params)
 
 
@@ -425,7 +393,8 @@ def regnet_from_crops(crops, boxes, image_sizes, params: RegNetParams) -> RegNet
     2D is the box centre by construction), so its confidence means nothing.
     """
     _check_regnet_params(params)
-    size, mu_h = params.crop_size, params.mu_h
+    settings = params.settings
+    size, mu_h = settings["crop_size"], settings["mu_h"]
     shape = tuple(np.shape(crops))
     if len(shape) != 4 or shape[1:] != (size, size, 3):
         raise ValueError(
@@ -441,8 +410,7 @@ def regnet_from_crops(crops, boxes, image_sizes, params: RegNetParams) -> RegNet
     image_sizes = jnp.asarray(image_sizes, jnp.float32)
     # As training's `regnet_task._prepare`: Psi from the true image size, then its 6 values.
     f, c, s = camera.psi_intrinsics(image_sizes, boxes, float(size), mu_h)
-    capsules = params.model().apply(
-        params.variables,
+    capsules = params.apply(
         resnet.imagenet_input(crops),
         regnet.intrinsics_features(f, c, s),
         train=False,
@@ -452,8 +420,8 @@ def regnet_from_crops(crops, boxes, image_sizes, params: RegNetParams) -> RegNet
         f,
         c,
         s,
-        depth_ref_mm=params.settings["depth_ref_mm"],
-        attention=params.settings["attention"],
+        depth_ref_mm=settings["depth_ref_mm"],
+        attention=settings["attention"],
     )
     x_crop = regnet.scaled_to_crop_px(out.x_hat, size, mu_h)
     return RegNetEstimate(

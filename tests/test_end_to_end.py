@@ -239,7 +239,14 @@ def test_load_regnet_restores_the_newest_checkpoint_bitwise(runs, params):
         "depth_ref_mm": regnet.DEFAULT_DEPTH_REF_MM,
         "attention": True,
     }
-    assert reg.model_config == {"stage_sizes": (1, 1), "width": 8}
+    assert reg.model_config == {
+        "stage_sizes": (1, 1),
+        "width": 8,
+        "num_joints": skeleton.NUM_JOINTS,
+        "template_m": None,
+        "init_gain": regnet.DECODER_INIT_GAIN,
+    }
+    assert reg.module.dtype == jnp.float32  # inference computes in float32
     saved = runs["states"][2]
     chex.assert_trees_all_equal(reg.variables["params"], saved.params["net"])
     chex.assert_trees_all_equal(reg.variables["batch_stats"], saved.batch_stats)
@@ -250,6 +257,8 @@ def test_load_regnet_restores_the_newest_checkpoint_bitwise(runs, params):
     )
     again = jax.tree.unflatten(treedef, leaves)
     assert again.settings == reg.settings and again.model_config == reg.model_config
+    # The settings are static: another crop size is another compiled function.
+    assert treedef != jax.tree.structure(reg.replace(settings={**reg.settings, "crop_size": 8}))
 
 
 def test_load_regnet_step_and_corrupt_fallback(runs, tmp_path):
