@@ -16,6 +16,8 @@ keep working. This module is at the bottom of the layers and imports nothing of 
 
 from __future__ import annotations
 
+import os
+
 EXIT_RUNTIME = 1  # the command ran and failed, or a bug
 EXIT_USER = 2  # the input is wrong: fix it and rerun
 
@@ -51,6 +53,31 @@ class UsageError(UserError):
 
 class RunFailure(Exception):
     """The command was right but the run failed (a non-finite loss, a full disk)."""
+
+
+class FileFormatError(UserError, ValueError):
+    """A file whose content is not what its reader expects (damaged, cut short, another
+    format). The families: `fileio.DatasetFormatError` (a dataset or run file) and
+    `pretrained.PretrainedModelError` (the bundled model).
+
+    Args:
+      path: the file.
+      field: the key / field / joint at fault (e.g. "poses", "seq_len", "JOINT Hips"), or
+        "<file>" / "<pickle>" / "<image>" for the file as a whole (then the message reads
+        "PATH: message").
+      message: what was expected and what was found.
+    """
+
+    def __init__(self, path: str | os.PathLike, field: str, message: str):
+        self.path = os.fspath(path)
+        self.field = field
+        self.detail = message
+        where = "" if field.startswith("<") else f" field {field!r}:"
+        super().__init__(f"{self.path}:{where} {message}")
+
+    def __reduce__(self):
+        # Rebuilt from its fields when pickled (multiprocessing data workers re-raise it).
+        return (type(self), (self.path, self.field, self.detail))
 
 
 class MissingFileError(UserError, FileNotFoundError):

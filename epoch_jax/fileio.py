@@ -39,27 +39,9 @@ DAMAGED_HINT = (
 )
 
 
-class DatasetFormatError(errors.UserError, ValueError):
-    """A dataset (or run) file whose content is not what the loader expects.
-
-    Args:
-      path: the file.
-      field: the key / field / joint at fault (e.g. "poses", "seq_len", "JOINT Hips"), or
-        "<file>" / "<pickle>" / "<image>" for the file as a whole (then the message reads
-        "PATH: message").
-      message: what was expected and what was found.
-    """
-
-    def __init__(self, path: str | os.PathLike, field: str, message: str):
-        self.path = os.fspath(path)
-        self.field = field
-        self.detail = message
-        where = "" if field.startswith("<") else f" field {field!r}:"
-        super().__init__(f"{self.path}:{where} {message}")
-
-    def __reduce__(self):
-        # Rebuilt from its fields when pickled (multiprocessing data workers re-raise it).
-        return (type(self), (self.path, self.field, self.detail))
+class DatasetFormatError(errors.FileFormatError):
+    """A dataset (or run) file whose content is not what the loader expects
+    (`errors.FileFormatError`: path, field, message)."""
 
 
 def describe(err: BaseException) -> str:

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import epoch_jax
-from epoch_jax import camera, inference, pretrained
+from epoch_jax import camera, errors, fileio, inference, pretrained
 from epoch_jax.camera import Camera
 from epoch_jax.models import liftnet
 
@@ -60,7 +60,7 @@ def test_bundle_round_trip_in_float16(tmp_path):
     assert all(a.dtype == np.float32 for a in jax.tree.leaves(raw))
 
 
-@pytest.mark.parametrize("damage", ["flip", "truncate", "delete", "manifest"])
+@pytest.mark.parametrize("damage", ["flip", "truncate", "delete", "manifest", "not_json"])
 def test_damaged_bundle_names_the_file(tmp_path, damage):
     _small_bundle(tmp_path)
     path = tmp_path / pretrained.LIFTNET_FILE
@@ -72,12 +72,18 @@ def test_damaged_bundle_names_the_file(tmp_path, damage):
         path.write_bytes(path.read_bytes()[:100])
     elif damage == "delete":
         path.unlink()
+    elif damage == "not_json":
+        path = tmp_path / pretrained.MODEL_JSON
+        path.write_text('{"format": ')
     else:
         path = tmp_path / pretrained.MODEL_JSON
         path.write_text(json.dumps({"format": "something else"}))
     with pytest.raises(pretrained.PretrainedModelError, match=re.escape(path.name)) as info:
         pretrained.read_liftnet(tmp_path)
     assert "reinstall" in str(info.value)
+    # The bundle's own family, not a dataset's; still the user's to fix (exit 2).
+    assert not isinstance(info.value, fileio.DatasetFormatError)
+    assert isinstance(info.value, errors.UserError)
 
 
 @needs_bundle

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from epoch_jax import fileio
+from epoch_jax import errors, fileio
 
 BUNDLE_DIR = Path(__file__).resolve().parent
 FORMAT = "epoch_jax.pretrained/1"
@@ -35,8 +35,9 @@ STORAGE_DTYPE = np.float16  # model.json records it; read back as float32
 _REINSTALL = "reinstall epoch-jax (pip install --force-reinstall epoch-jax) or pass params"
 
 
-class PretrainedModelError(fileio.DatasetFormatError):
-    """A file of the bundled model is missing or damaged."""
+class PretrainedModelError(errors.FileFormatError):
+    """A file of the bundled model is missing or damaged (not a dataset's: a reinstall
+    fixes it)."""
 
 
 def _sha256(path: Path) -> str:
@@ -85,7 +86,10 @@ def read_manifest(bundle_dir: str | os.PathLike = BUNDLE_DIR) -> dict:
     path = Path(bundle_dir) / MODEL_JSON
     if not path.is_file():
         raise PretrainedModelError(path, "<file>", f"the bundled model is missing; {_REINSTALL}")
-    manifest = fileio.read_json(path, hint=_REINSTALL)
+    try:
+        manifest = fileio.read_json(path, hint=_REINSTALL)
+    except fileio.DatasetFormatError as err:  # not JSON: the bundle's error, not a dataset's
+        raise PretrainedModelError(path, err.field, err.detail) from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise PretrainedModelError(path, "format", f"expected {FORMAT!r}; {_REINSTALL}")
     for key in ("model_config", "sha256"):
