@@ -50,6 +50,8 @@ DEFAULT_WEIGHTS: Mapping[str, float] = {
     "w_def": 1.0,
 }
 TERMS = ("l2d", "l3d", "nf", "bone", "limbs", "def")  # metric names, in `DEFAULT_WEIGHTS` order
+# The behind-camera barrier's metric name: weighted as L2D (`w_2d`), logged apart from it.
+BARRIER_TERM = "behind"
 L2D_UNITS = ("pose", "px")  # `l2d`'s unit: the pose's 2D size (default) or pixels (the paper)
 LIMBS_FORMS = ("unit", "paper")  # `limbs_loss`: cosines + fold signs (default) or eq. 3 as written
 
@@ -353,7 +355,8 @@ def liftnet_loss(
       l2d_unit: `l2d`'s unit (`L2D_UNITS`); limbs: `limbs_loss`'s form (`LIMBS_FORMS`).
     Returns:
       (total, terms): terms holds every term unweighted ("l2d", "l3d", "nf", "bone", "limbs",
-      "def", and "sup" when supervised).
+      "def", the barrier "behind" (0 without `out.behind`; weighted by `w_2d`), and "sup"
+      when supervised).
     """
     w = check_weights(weights, DEFAULT_WEIGHTS, flow_prior)
     vis = out.visible
@@ -361,10 +364,10 @@ def liftnet_loss(
         vis = jnp.ones(out.x_hat.shape[:-2], jnp.float32)
     # Poses whose rotated views put a joint at or behind the camera (`cycle.MIN_REL_DEPTH`)
     # are left out of the cycle terms (their projections are meaningless) and pushed back by
-    # the barrier `out.behind`, added to L2D, so that leaving the view never pays.
+    # the barrier `out.behind`, weighted as L2D, so that leaving the view never pays.
     barrier = jnp.mean(out.behind) if out.behind is not None else jnp.zeros(())
     terms = {
-        "l2d": l2d(out.x_hat, out.x_tilde, weights=vis, unit=l2d_unit) + barrier,
+        "l2d": l2d(out.x_hat, out.x_tilde, weights=vis, unit=l2d_unit),
         "l3d": l3d(out.y_hat_r, out.y_tilde_r, weights=vis),
         "nf": (
             nf_loss(prior_points(out.x_hat_r, cam, prior_frame), flow_prior, weights=vis)
@@ -374,10 +377,11 @@ def liftnet_loss(
         "bone": bone_ratio_loss(out.y_hat, bone_prior, bone_symmetry),
         "limbs": limbs_loss(out.y_hat, limbs),
         "def": deformation_loss(out.y_hat, out.y_tilde, weights=vis),
+        BARRIER_TERM: barrier,
     }
     if y_gt is not None:
         terms = {k: jax.lax.stop_gradient(v) for k, v in terms.items()}
         terms["sup"] = supervised_loss(out.y_hat, y_gt)
         return w["w_3d"] * terms["sup"], terms
     total = sum(w[k] * terms[t] for k, t in zip(DEFAULT_WEIGHTS, TERMS, strict=True))
-    return total, terms
+    return total + w["w_2d"] * barrier, terms

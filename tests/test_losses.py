@@ -262,13 +262,20 @@ def test_liftnet_loss_is_the_weighted_sum(flow_prior):
     out = _cycle_outputs()
     weights = dict(losses.DEFAULT_WEIGHTS)
     total, terms = jax.jit(lambda out: losses.liftnet_loss(out, flow_prior, weights))(out)
-    assert set(terms) == set(losses.TERMS)
-    assert all(float(v) > 0 for k, v in terms.items() if k != "nf")
+    assert set(terms) == {*losses.TERMS, losses.BARRIER_TERM}
+    assert float(terms[losses.BARRIER_TERM]) == 0.0  # no `behind` computed
+    assert all(float(v) > 0 for k, v in terms.items() if k not in ("nf", losses.BARRIER_TERM))
     expected = (
         10 * terms["l2d"] + terms["l3d"] + terms["nf"] + 10 * terms["bone"]
         + 0.1 * terms["limbs"] + terms["def"]
     )  # fmt: skip
     np.testing.assert_allclose(total, expected, rtol=1e-6)
+    # The behind-camera barrier is weighted as L2D but logged apart: l2d is the cycle's alone.
+    behind = jnp.linspace(0.0, 3.0, out.angle.shape[0])
+    total_b, terms_b = losses.liftnet_loss(out._replace(behind=behind), flow_prior, weights)
+    np.testing.assert_allclose(terms_b[losses.BARRIER_TERM], 1.5, rtol=1e-6)
+    np.testing.assert_allclose(terms_b["l2d"], terms["l2d"], rtol=1e-6)
+    np.testing.assert_allclose(total_b, total + 10 * 1.5, rtol=1e-5)
     np.testing.assert_allclose(terms["l3d"], L.l3d(out.y_hat_r, out.y_tilde_r), rtol=1e-6)
     np.testing.assert_allclose(terms["def"], L.deformation_loss(out.y_hat, out.y_tilde), rtol=1e-6)
     # An ablation row: a zero weight removes the term.
