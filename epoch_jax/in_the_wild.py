@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from epoch_jax import camera, inference, keypoints, pretrained
+from epoch_jax import camera, inference, keypoints, padded_batches, pretrained
 from epoch_jax.camera import Camera
 from epoch_jax.cli import UserError
 from epoch_jax.data import keypoint_files
@@ -144,32 +144,16 @@ def load_lifter(workdir: str | None, flag: str = "--liftnet"):
     return params, {"workdir": None, **meta}
 
 
-def _padded_batches(n: int, batch: int):
-    for start in range(0, n, batch):
-        yield start, min(start + batch, n)
-
-
-def _pad(x: np.ndarray, batch: int) -> np.ndarray:
-    short = batch - len(x)
-    if short == 0:
-        return x
-    return np.concatenate([x, np.repeat(x[-1:], short, axis=0)], axis=0)
-
-
 def convert_coco17(kp, conf, min_conf: float) -> keypoints.H36MKeypoints:
-    """(N, 17, 2), (N, 17) COCO-17 -> numpy `H36MKeypoints` (N, ...), in padded batches."""
+    """(N, 17, 2), (N, 17) COCO-17 -> numpy `H36MKeypoints` (N, ...), in padded batches of
+    `BATCH` (`padded_batches.map_batches`: one compiled shape)."""
     kp, conf = np.asarray(kp, np.float32), np.asarray(conf, np.float32)
-    parts = []
-    for a, b in _padded_batches(len(kp), BATCH):
-        out = keypoints.h36m_from_coco17(
-            _pad(kp[a:b], BATCH), _pad(conf[a:b], BATCH), min_conf=min_conf
-        )
-        parts.append([np.asarray(v)[: b - a] for v in out])
-    if not parts:
+    if len(kp) == 0:
         return keypoints.H36MKeypoints(
             np.zeros((0, 17, 2), np.float32), np.zeros((0, 17), np.float32), np.zeros((0, 17), bool)
         )
-    return keypoints.H36MKeypoints(*(np.concatenate(p) for p in zip(*parts)))
+    convert = lambda batch: keypoints.h36m_from_coco17(*batch, min_conf=min_conf)
+    return padded_batches.map_batches(convert, (kp, conf), BATCH)
 
 
 def lift_batched(

@@ -358,3 +358,18 @@ def test_one_frame_and_bad_motion_flags(liftnet_run, files, clip, tmp_path, capf
                                 "--person=all", "--bvh", lift])  # fmt: skip
     assert "no frame of 1 has a person" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_convert_coco17_in_padded_batches_is_the_direct_conversion(monkeypatch):
+    """More poses than one batch, not a multiple of it: the same rows as one direct call."""
+    monkeypatch.setattr(in_the_wild, "BATCH", 4)
+    rng = np.random.default_rng(0)
+    kp = rng.uniform(0.0, 200.0, (10, 17, 2)).astype(np.float32)
+    conf = rng.uniform(0.0, 1.0, (10, 17)).astype(np.float32)
+    got = in_the_wild.convert_coco17(kp, conf, keypoints.DEFAULT_MIN_CONF)
+    want = keypoints.h36m_from_coco17(kp, conf, min_conf=keypoints.DEFAULT_MIN_CONF)
+    for g, w in zip(got, want, strict=True):
+        assert g.shape == w.shape
+        np.testing.assert_allclose(g, np.asarray(w), atol=1e-5)
+    empty = in_the_wild.convert_coco17(kp[:0], conf[:0], keypoints.DEFAULT_MIN_CONF)
+    assert empty.x2d.shape == (0, 17, 2) and empty.filled.shape == (0, 17)
