@@ -46,7 +46,7 @@ def lift(x2d: jax.Array, cam: Camera, params: LiftNetParams | None = None) -> ja
 
     The camera broadcasts against the pose's leading dimensions. The result projects back
     onto `x2d` exactly (the lift only chooses depths); its size follows the run's population
-    bone length (`models/liftnet.py`, "Scale"). Without `params`, the LiftNet bundled with the
+    bone length (docs/liftnet.md, "Scale"). Without `params`, the LiftNet bundled with the
     package (`epoch_jax/pretrained/`, trained for any camera; read on first use). jit, vmap
     and grad work with either (the bundled parameters become constants of a jitted call).
 

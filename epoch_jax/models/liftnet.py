@@ -1,83 +1,20 @@
 """LiftNet: the MLP that lifts a 2D pose and its camera to per-joint depths (paper Sec. 3.2).
 
-Architecture (paper): input 2J + 18 values (2D pose, flattened [R|t], f, c, s; 2J + 1 for the
-invariant camera input below) -> Dense(dim_l) -> 3 residual blocks of two Dense layers ->
-Dense(J), the per-joint depth parameters w. The 3D pose is the back-projection of the *input*
-2D pose with those depths through the camera, so `project(lift(x2d)) == x2d` by construction
-and the network only decides depths.
+Input 2J + 18 values (2D pose as rays, flattened [R|t], f, c, s: `input_features`, the
+"paper" camera input) or 2J + 1 (`invariant_features`, the default: only what the image and
+gravity determine, in the camera's viewing frame) -> Dense(dim_l) -> 3 residual blocks of two
+Dense layers -> Dense(J), the per-joint depth parameters. The 3D pose is the back-projection
+of the *input* 2D pose with those depths through the camera, so `project(lift(x2d)) == x2d`
+by construction and the network only decides depths.
 
-Input scaling (`input_features`, the "paper" camera input). Pixels mean nothing without the
-intrinsics, so the 2D pose enters as rays `r_j = (x_j - c) / f` (the normalised image plane,
-unit-free):
-- slots 1..J-1: the rays relative to the root ray, divided by their mean root-to-joint
-  distance `sigma` (`normalization.normalize_2d`): the pose's shape, independent of distance;
-- slot 0 (the root, always zero after centring): the root ray itself, i.e. where the subject
-  stands in the field of view, which sets the perspective distortion;
-- R (9) as is; t / 1000 (3, metres); log(f / F_REF_PX) (2); c / f (2, the principal point in
-  ray units); log(s) (2). Every value is O(1) for pixel cameras and for RegNet's crop cameras.
+- `depths_from_outputs`: w_j = d_root (1 + sigma o_j), o_j = B tanh(a_j / B) a bounded depth
+  offset in units of the pose's 2D size (B = `max_depth_offset`).
+- Scale: a first lift (`root_depth=None`) is scaled about the camera centre to the mean bone
+  length `bone_length_mm`; the cycle's second lift takes the first lift's root depth.
+  `scale="free"` is the paper's formulation (slot 0 of the head is the root depth).
 
-Camera input (`camera_input`). "paper" is the input above: the raw [R|t], whose azimuth and
-origin are arbitrary choices of the world frame, so a network trained through one rig learns
-that rig's numbers and is lost elsewhere. "invariant" (the default) gives the network only what
-the image and gravity determine (`invariant_features`):
-- the *viewing frame* (`camera.viewing_frame`): the camera turned about its centre until it
-  looks straight at the root joint with its x axis horizontal, built from the root ray and the
-  world's up direction in the camera frame (`R e_z`);
-- the pose's rays seen from that frame (`q_j`, root at 0), root-centred and divided by their
-  mean root distance `sigma`, as above: the same body gives the same numbers wherever it
-  stands in the image, whatever the focal length, principal point or roll;
-- slot 0 (zero after centring): the world's up direction in the viewing frame (its y and z; its
-  x is 0 by construction), i.e. how far the line of sight to the root looks down on the body;
-- log(sigma): the body's angular size, which sets how strong the perspective is.
-Nothing depends on the world's azimuth or origin (rotating the world about its vertical axis or
-moving it, with the camera moved along, changes neither the image nor these numbers, so the
-camera-frame lift is unchanged to float precision: tests/test_liftnet.py), nor on the
-intrinsics except through the rays, nor on `s` (a RegNet crop factor that does not enter the
-projection). The camera height is left out on purpose: the size of a lift is fixed by the bone
-length (below), and a user rarely knows the height. The depth offsets o_j below are then
-offsets along the viewing frame's axis; the depth factor of `invariant_features` turns them
-into camera depths exactly (`w_j / w_0 = (1 + sigma o_j) k_0 / k_j`, k_j the viewing-frame
-depth of ray j).
-
-Depth parametrisation (`depths_from_outputs`). Head output a (J values; slot 0 unused):
-    w_j = d_root (1 + sigma o_j),   o_0 = 0,   o_j = a_j for j >= 1.
-The camera-frame offset of joint j from the root is d_root [(r_j - r_0) + sigma o_j r_j,
-sigma o_j], i.e. d_root sigma [q_j + o_j r_j, o_j] with q_j the normalised 2D the network sees:
-o_j is a depth offset in units of the pose's 2D size, so the *shape* does not depend on d_root,
-and d_root only sets the size (scaling about the camera centre leaves the projection unchanged).
-The offsets are bounded smoothly, `o_j = B tanh(a_j / B)` with B = `max_depth_offset` (8): a
-joint's depth offset from the root is at most a few times the pose's mean 2D root distance for
-any real body and view (~1.5 for a hand reaching toward the camera), and an unbounded head let
-early, wild lifts of noisy or close-up 2D put rotated joints far behind the camera, whose
-projections then swamped the cycle losses. A smooth guard keeps `1 + sigma o_j` above 0.1 (the
-depth of every joint above a tenth of the root depth, never active on a real pose); it only
-matters for wild outputs early in training.
-
-Scale (why d_root is not a network output). Unsupervised, nothing observes the absolute scale:
-L2D, L_NF, L_bone and L_limbs are scale-invariant and L3D / L_def in mm shrink with the pose, so
-a free root depth collapses toward the camera. ElePose fixes the root depth (d = pred + 10).
-Here a first lift (`root_depth=None`) is scaled about the camera centre so that its mean 3D
-bone length is the population's (`bone_length_mm`; default `MEAN_BONE_PER_ROOT_HEAD *
-skeleton.MEAN_ROOT_HEAD_MM` = 264 mm). Bone lengths do not change with pose or view, unlike any
-2D size (the mean root-to-joint 2D distance of one body varies by 11% (std) with pose and view
-on the CMU dev set), so this is a far better absolute scale than a reference depth from the 2D
-extent, and nothing in the losses can shrink the pose.
-The cycle's second lift gets `root_depth` from the first: the rotation about the vertical axis
-through the pelvis leaves the pelvis where it is, so its depth is known exactly, and a second
-size estimate from the rotated 2D (a side view of a T-pose is narrower) would make L3D
-penalise a scale mismatch that a perfect lifter cannot avoid.
-`scale_correction > 0` lets slot 0 of the head multiply the first-lift size by
-exp(scale_correction tanh(a_0)) (for supervised training, where the size is observed).
-
-`scale = "free"` is the paper's formulation instead (Sec. 3.2: the MLP's output "of size J
-representing the depth parameter w for each joint", the root's included): slot 0 of the head
-gives the root depth, `d_root = FREE_DEPTH_UNIT_MM exp(FREE_LOG_DEPTH_BOUND tanh(a_0 / bound))`
-(one metre at a zero output, the unit of the 3D losses; the smooth bound only keeps the depth
-finite and positive, 2.5 mm to 400 m). Nothing observes the size then (above), so training is
-free to shrink it, which scales L3D and L_def down with it. The second lift's root depth is
-a choice of the cycle (`cycle.run_cycle`'s `second_lift_root`): "first" hands it the first
-lift's (the default, above), "estimate" lets the lifter re-estimate it as the paper's
-Algorithm 1 does (step 4 lifts x_hat_r like any input).
+Why each choice (the units of the inputs, the viewing frame, the depth bound, the bone-length
+scale against a free root depth): docs/liftnet.md.
 """
 
 from __future__ import annotations
