@@ -1,10 +1,11 @@
 """LiftNet learns: from a fixed seed on a small fixed dataset (synthetic poses, random
 cameras), a short in-memory run brings the validation PA-MPJPE well under its value at
-initialisation.
+initialisation, with 3D supervision and with the unsupervised cycle alone (no 3D at all: the
+cycle's L2D / L3D / L_def, the stand-in flow prior, the bone and limb priors).
 
-Measured (seed 0, CPU, fp32): 125.1 mm at initialisation, 64.7 mm after 200 steps of the
-supervised objective (the cycle plus L3D); the threshold leaves room for other BLAS builds,
-not for a network that does not learn.
+Measured (seed 0, CPU, fp32): 125.1 mm at initialisation; 64.7 mm after 200 supervised steps;
+85.6 mm after 500 unsupervised steps (a 300-step stand-in prior). The thresholds leave room
+for other BLAS builds, not for a network that does not learn.
 """
 
 import jax
@@ -13,6 +14,9 @@ import pytest
 from epoch_jax.training import liftnet_task, loop
 from tests import script_modules
 
+# supervision -> (steps, the largest PA-MPJPE after training in mm, as a fraction of before).
+_BUDGETS = {"full": (200, 80.0, 0.65), "none": (500, 95.0, 0.75)}
+
 
 def _config(supervision: str):
     config = script_modules.config("liftnet", "tiny")
@@ -20,13 +24,17 @@ def _config(supervision: str):
     config.data.num_train, config.data.num_val = 1024, 128
     config.model.dim_l = 64
     config.optim.lr, config.optim.warmup_steps = 3e-3, 10
-    config.train.steps, config.train.batch_size = 200, 64
+    config.train.steps, config.train.batch_size = _BUDGETS[supervision][0], 64
+    if supervision == "none":  # L_NF matters now: a stand-in prior that has seen the poses
+        config.flow.quick_steps = 300
+        config.flow.quick_num_steps, config.flow.quick_hidden = 4, 64
     return config
 
 
-@pytest.mark.parametrize("supervision", ["full"])
+@pytest.mark.parametrize("supervision", sorted(_BUDGETS))
 def test_liftnet_learns(supervision):
     config = _config(supervision)
+    _, most_mm, most_fraction = _BUDGETS[supervision]
     task = liftnet_task.LiftNetTask()
     train, val = task.load_data(config)
     init_key = jax.random.split(jax.random.key(config.seed))[0]  # as loop.fit_in_memory's
@@ -35,4 +43,4 @@ def test_liftnet_learns(supervision):
     state, _ = loop.fit_in_memory(task, config, train, progress=False)
     after = task.evaluate(state, val, config)["pa_mpjpe_mm"]
     assert before > 110.0, before  # an untrained lift: no better than a mean pose
-    assert after < 80.0 and after < 0.65 * before, (before, after)
+    assert after < most_mm and after < most_fraction * before, (before, after)
