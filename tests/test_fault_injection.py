@@ -10,29 +10,25 @@ that must pick the newest *complete* checkpoint.
 
 The runs train the flow (`configs/flow.py:tiny` on 256 synthetic poses, 12 steps, a checkpoint
 every 4, 2 kept) in subprocesses that share a persistent compilation cache, so only the first
-compiles. The kills are placed by `kill_resume.install_fault`, which patches the library from
-outside (train.py runs unmodified through a bootstrap); nothing in epoch_jax has a test hook.
+compiles. The kills are placed by `install_fault` of benchmarks/faults.py, which patches the
+library from outside (train.py runs unmodified through a bootstrap); nothing in epoch_jax has a
+test hook.
 
 Also here, in process: a failed checkpoint write (a full disk) is a clear
 `CheckpointWriteError`, leftover temporary step directories (`fit` removes those of steps it
 never saves again), and a torn last metrics.jsonl line (dropped on resume).
 """
 
-import importlib.util
 import json
 import signal
-import sys
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-_SPEC = importlib.util.spec_from_file_location(
-    "kill_resume", REPO / "benchmarks" / "kill_resume.py"
-)
-kr = importlib.util.module_from_spec(_SPEC)
-sys.modules[_SPEC.name] = kr
-_SPEC.loader.exec_module(kr)
+from tests import script_modules
+
+kill_resume = script_modules.benchmark("kill_resume")
+faults, workdirs = kill_resume.faults, kill_resume.workdirs  # the copies its Campaign uses
 
 CI_OVERRIDES = {
     "train.steps": 12,
@@ -48,7 +44,9 @@ KILLED = -signal.SIGKILL
 def campaign(tmp_path_factory):
     """The uninterrupted reference run (and the shared compilation cache)."""
     root = tmp_path_factory.mktemp("kill_resume")
-    campaign = kr.Campaign(root, CI_OVERRIDES, cache_dir=root / "jax_cache", log=lambda _: None)
+    campaign = kill_resume.Campaign(
+        root, CI_OVERRIDES, cache_dir=root / "jax_cache", log=lambda _: None
+    )
     campaign.run_reference()
     return campaign
 
@@ -62,9 +60,9 @@ def _steps(records: list[dict]) -> list[tuple[int, str]]:
 
 
 def test_reference_run_is_complete(campaign):
-    state = kr.workdir_state(campaign.reference)
+    state = workdirs.workdir_state(campaign.reference)
     assert state["checkpoints"] == [8, 12] and not state["tmp"] and not state["corrupt"]
-    records = kr.read_records(campaign.reference)
+    records = workdirs.read_records(campaign.reference)
     assert _steps(records)[-2:] == [(12, "train"), (12, "val")]
     assert (campaign.reference / "flow_prior.npz").is_file()
 
@@ -73,15 +71,15 @@ def test_sigkill_during_a_checkpoint_write_then_between_checkpoints(campaign, tm
     workdir = campaign.root / "killed_twice"
     args = campaign.args(workdir)
     log = tmp_path / "fault.log"
-    ref_records = kr.read_records(campaign.reference)
+    ref_records = workdirs.read_records(campaign.reference)
 
     # 1. Killed while orbax writes checkpoint 8: all its files are in the temporary
     # directory, commit_success.txt is not written and the directory not renamed.
-    proc = kr.run_train(args, campaign.env, fault="ckpt_before_commit@8", fault_log=log)
+    proc = faults.run_train(args, campaign.env, fault="ckpt_before_commit@8", fault_log=log)
     assert proc.returncode == KILLED, proc.stderr[-3000:]
     assert "8.orbax-checkpoint-tmp holding" in _fault_note(log)
     assert int(_fault_note(log).split("holding ")[1].split()[0]) > 0  # files were written
-    state = kr.workdir_state(workdir)
+    state = workdirs.workdir_state(workdir)
     assert state["checkpoints"] == [4], state
     assert state["tmp"] == ["8.orbax-checkpoint-tmp"], state
     assert max(state["records"]) >= 8  # the log runs ahead of the newest checkpoint
@@ -89,22 +87,22 @@ def test_sigkill_during_a_checkpoint_write_then_between_checkpoints(campaign, tm
     # 2. The rerun (another process, another hash seed) resumes from checkpoint 4, the
     # newest complete one, drops the records after it, and is killed between checkpoints,
     # right after the train record of step 10.
-    proc = kr.run_train(args, campaign.env, fault="after_record@10", fault_log=log)
+    proc = faults.run_train(args, campaign.env, fault="after_record@10", fault_log=log)
     assert proc.returncode == KILLED, proc.stderr[-3000:]
-    assert kr.resumed_from(proc.stderr) == 4
+    assert faults.resumed_from(proc.stderr) == 4
     assert _fault_note(log) == "train record of step 10 written"
-    state = kr.workdir_state(workdir)
-    records = kr.read_records(workdir)
+    state = workdirs.workdir_state(workdir)
+    records = workdirs.read_records(workdir)
     assert _steps(records) == _steps([r for r in ref_records if r["step"] <= 10])
     newest = state["checkpoints"][-1]
     assert newest in (4, 8)  # checkpoint 8 is saved asynchronously: either may be newest
 
     # 3. The last rerun finishes: every record, checkpoint checksum and array of the final
     # state, and the frozen prior equal the uninterrupted run's; no temporary dir is left.
-    proc = kr.run_train(args, campaign.env)
+    proc = faults.run_train(args, campaign.env)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert kr.resumed_from(proc.stderr) == newest
-    assert kr.compare_runs(campaign.reference, workdir, campaign.config) == []
+    assert faults.resumed_from(proc.stderr) == newest
+    assert workdirs.compare_runs(campaign.reference, workdir, campaign.config) == []
 
 
 def test_compare_runs_sees_a_difference(campaign, tmp_path):
@@ -113,14 +111,14 @@ def test_compare_runs_sees_a_difference(campaign, tmp_path):
 
     workdir = tmp_path / "copy"
     shutil.copytree(campaign.reference, workdir)
-    assert kr.compare_runs(campaign.reference, workdir, campaign.config) == []
+    assert workdirs.compare_runs(campaign.reference, workdir, campaign.config) == []
     lines = (workdir / "metrics.jsonl").read_text().splitlines()
     record = json.loads(lines[3])
     record["loss"] = float(record["loss"]) + 1e-6
     lines[3] = json.dumps(record)
     (workdir / "metrics.jsonl").write_text("\n".join(lines) + "\n")
     (workdir / "flow_prior.npz").unlink()
-    diffs = kr.compare_runs(campaign.reference, workdir, campaign.config)
+    diffs = workdirs.compare_runs(campaign.reference, workdir, campaign.config)
     assert any("metrics.jsonl" in d and "record 3" in d for d in diffs), diffs
     assert "flow_prior.npz missing" in diffs
 
@@ -165,7 +163,7 @@ def test_leftover_temporary_step_directories(tmp_path, cleanup):
     directory = tmp_path / "ckpt"
     with run_files.Checkpointer(directory) as ckpt:
         ckpt.save(1, _tiny_state())
-    stale = directory / f"7{kr.TMP_MARK}" / "state"
+    stale = directory / f"7{workdirs.TMP_MARK}" / "state"
     stale.mkdir(parents=True)
     (stale / "_METADATA").write_text("{")
     with run_files.Checkpointer(directory, cleanup_tmp=cleanup) as ckpt:
@@ -241,7 +239,7 @@ def test_fit_removes_stale_temporary_step_directories(tmp_path):
     config.parallel = sharding.default_parallel_config()
     config.parallel.num_devices = 1
     loop.fit(_TinyTask(), config, tmp_path)
-    stale = tmp_path / "checkpoints" / f"7{kr.TMP_MARK}"
+    stale = tmp_path / "checkpoints" / f"7{workdirs.TMP_MARK}"
     (stale / "state").mkdir(parents=True)
     loop.fit(_TinyTask(), config, tmp_path)  # already at step 2: only reopens the directory
     assert not stale.exists()
