@@ -54,9 +54,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/cameras.py
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/lifters.py
 
-import cameras as camera_bench
+import lifters
 
 from epoch_jax import keypoints
 from epoch_jax.data import augment, cameras, mocap, render, synthetic
@@ -156,7 +156,7 @@ def build_rows(poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0) -> d
     rng = np.random.default_rng([seed, 8])
     for name, (sigma, detector) in NOISE_ROWS.items():
         rows[name] = _noisy(rows["own_rig"], sigma, detector, rng)
-        rows[name]["floor_pa_mpjpe"] = camera_bench._floor(rows[name])
+        rows[name]["floor_pa_mpjpe"] = lifters.noisy_ray_floor(rows[name])
     if unseen is not None:
         for which in CAMERA_SETS:
             rows[f"unseen_{which}"] = _through(unseen, which, seed)
@@ -225,7 +225,7 @@ def plot(path: str, results: dict) -> None:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    camera_bench.model_arguments(ap, "bodies.json and bodies.png")
+    lifters.model_arguments(ap, "bodies.json and bodies.png")
     ap.add_argument("--unseen-split", default="", help="a split of motion held out of training")
     ap.add_argument("--make-holdout", default="", help="write the unseen-motion npz and exit")
     args = ap.parse_args(argv)
@@ -233,13 +233,13 @@ def main(argv=None) -> dict:
         frames = write_motion_holdout(args.data, args.make_holdout)
         print(json.dumps({"holdout": args.make_holdout, "unseen_frames": frames}))
         return {"holdout": args.make_holdout, "unseen_frames": frames}
-    camera_bench.check_model_arguments(ap, args)
+    lifters.check_model_arguments(ap, args)
     t0 = time.perf_counter()
-    models = camera_bench.load_models(args.workdir, args.bundled)
-    poses, _ = camera_bench.load_poses(args.data, args.split, args.max_poses)
+    models = lifters.load_models(args.workdir, args.bundled)
+    poses, _ = lifters.load_poses(args.data, args.split, args.max_poses)
     unseen = None
     if args.unseen_split:
-        unseen, _ = camera_bench.load_poses(args.data, args.unseen_split, args.max_poses)
+        unseen, _ = lifters.load_poses(args.data, args.unseen_split, args.max_poses)
     rows = build_rows(poses, unseen, args.seed)
     results = {
         "data": str(args.data),
@@ -254,7 +254,7 @@ def main(argv=None) -> dict:
         "models": {},
     }
     for label, params, info in models:
-        scores = {n: camera_bench.score_row(params, r, args.batch) for n, r in rows.items()}
+        scores = {n: lifters.score_row(params, r, args.batch) for n, r in rows.items()}
         entry = {}
         for n, s in scores.items():
             ratio = s["pa_mpjpe"] / scores[reference_row(n)]["pa_mpjpe"]
@@ -265,7 +265,7 @@ def main(argv=None) -> dict:
     results["wall_s"] = round(time.perf_counter() - t0, 1)
     print(markdown_table(results))
     if args.out:
-        camera_bench.write_results(args.out, "bodies", results, plot)
+        lifters.write_results(args.out, "bodies", results, plot)
     return results
 
 

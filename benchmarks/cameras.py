@@ -71,18 +71,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
+import sys
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from epoch_jax import camera, evaluation, inference, keypoints
+from epoch_jax import keypoints
 from epoch_jax.camera import Camera
-from epoch_jax.data import cameras, mocap, mpi_inf_3dhp, render
+from epoch_jax.data import cameras, mpi_inf_3dhp, render
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/lifters.py
+
+import lifters
 
 RIG = "h36m_rig"
 FAMILIES = ("phone_portrait", "action_cam_wide", "studio_high", "ceiling", "telephoto_far")
@@ -101,7 +104,6 @@ REFERENCE_HEIGHT_PX = 400.0
 MPI_CALIBRATIONS = (("ts1-4cameras.calib", "TS1"), ("ts5-6cameras.calib", "TS5"))
 # (x, y, z)_yup -> (x, -z, y)_zup: det +1, so a camera frame stays right-handed.
 YUP_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-METRICS = ("pa_mpjpe", "n_mpjpe", "mpjpe")
 
 
 def _family(sizes, hfov, distance_m, elevation, roll) -> ml_collections.ConfigDict:
@@ -183,18 +185,6 @@ def mpi_inf_3dhp_cameras(aim: np.ndarray | None = None) -> tuple[Camera, np.ndar
 
 
 # ----------------------------------------------------------------------------- rows
-def load_poses(path: str, split: str, max_poses: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 17, 3) placed world poses of the split (the mocap pipeline's placement) and the
-    (N,) frame indices into the split they are (`max_poses` evenly spaced; 0: all)."""
-    mo = mocap.load_npz(path, split)
-    placed = render.place_sequences(mo.poses, mo.seq_index, centre_xy=(0.0, 0.0), mode="range")
-    n = placed.shape[0]
-    pick = np.arange(n)
-    if max_poses and max_poses < n:
-        pick = np.linspace(0, n - 1, max_poses).round().astype(np.int64)
-    return placed[pick], pick
-
-
 def _person_height_px(x2d: np.ndarray) -> float:
     return float(np.mean(np.ptp(np.asarray(x2d)[..., 1], axis=-1)))
 
@@ -211,13 +201,6 @@ def _row(data: dict, description: dict) -> dict:
             "person_height_px": round(_person_height_px(data["x2d"]), 1) if drops["kept"] else None,
         },
     }
-
-
-def _floor(row: dict) -> float:
-    """Mean PA-MPJPE (mm) of the true depths back-projected along the row's (noisy) rays."""
-    y3d = jnp.asarray(row["y3d"])
-    oracle = camera.back_project(jnp.asarray(row["x2d"]), camera.depth(y3d, row["cam"]), row["cam"])
-    return round(float(np.mean(evaluation.pose_metrics(oracle, y3d)["pa_mpjpe"])), 2)
 
 
 def build_rows(
@@ -266,7 +249,7 @@ def build_rows(
                 "noise_px_at_400px_height": round(sigma * REFERENCE_HEIGHT_PX / height, 2),
                 # A lift is a back-projection of the 2D it is given: the true depths on these
                 # noisy rays score this much, the floor of any such lifter.
-                "floor_pa_mpjpe": _floor(noisy),
+                "floor_pa_mpjpe": lifters.noisy_ray_floor(noisy),
             },
         }
     for name, base in zip(COCO, (RIG, ANY_DEFAULT), strict=True):
@@ -279,70 +262,6 @@ def build_rows(
             "meta": {**rows[base]["meta"], "cameras": f"{base}, 2D by the COCO-detector route"},
         }
     return rows
-
-
-# ----------------------------------------------------------------------------- evaluation
-def _score(params, x2d, cam, gt):
-    pred = inference.lift(x2d, cam, params)
-    m = evaluation.pose_metrics(pred, gt)
-    return {k: m[k] for k in METRICS}
-
-
-_score_jit = jax.jit(_score)  # params traced: one compilation per architecture and batch
-
-
-def padded_batches(n: int, batch: int):
-    """Yield (index (batch,), number of real rows): the last batch repeats its final row, so
-    every call has one shape (one compilation)."""
-    for start in range(0, n, batch):
-        yield np.minimum(np.arange(start, start + batch), n - 1), min(batch, n - start)
-
-
-def score_row(params, row: dict, batch: int) -> dict[str, float]:
-    """Mean metrics (mm) of one model on one row."""
-    n = int(row["x2d"].shape[0])
-    if n == 0:
-        return {k: float("nan") for k in METRICS}
-    sums = dict.fromkeys(METRICS, 0.0)
-    for index, count in padded_batches(n, batch):
-        cam = jax.tree.map(lambda a, index=index: jnp.asarray(a[index]), row["cam"])
-        out = _score_jit(
-            params, jnp.asarray(row["x2d"][index]), cam, jnp.asarray(row["y3d"][index])
-        )
-        for k in METRICS:
-            sums[k] += float(np.sum(np.asarray(out[k], np.float64)[:count]))
-    return {k: v / n for k, v in sums.items()}
-
-
-def load_models(workdirs, bundled: bool) -> list[tuple[str, inference.LiftNetParams, dict]]:
-    """[(label, params, description)] of the runs (label: the folder's name) and the bundle."""
-    out, labels = [], set()
-    for w in workdirs:
-        params, meta = inference.load_liftnet(w)
-        label = Path(w).resolve().name
-        if label in labels:
-            label = str(w)
-        labels.add(label)
-        out.append(
-            (
-                label,
-                params,
-                {
-                    "workdir": str(w),
-                    "step": meta["step"],
-                    "camera_input": meta["model_config"]["camera_input"],
-                },
-            )
-        )
-    if bundled:
-        params, meta = inference.load_liftnet()
-        info = {
-            "workdir": meta["workdir"],
-            "step": meta["step"],
-            "camera_input": meta["model_config"]["camera_input"],
-        }
-        out.append(("bundled", params, info))
-    return out
 
 
 def markdown_table(results: dict) -> str:
@@ -421,44 +340,17 @@ def _json_row(values: dict, rig: dict, target: float | None) -> dict:
     return out
 
 
-def model_arguments(ap: argparse.ArgumentParser, outputs: str) -> None:
-    """The flags every model-on-mocap benchmark shares (this one and bodies.py)."""
-    ap.add_argument("--workdir", action="append", default=[], help="LiftNet run (repeatable)")
-    ap.add_argument("--bundled", action="store_true", help="also the packaged model")
-    ap.add_argument("--data", default="../shared/data/cmu_mocap17_dev.npz", help="mocap npz")
-    ap.add_argument("--split", default="val")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-poses", type=int, default=0, help="evenly spaced subset (0: all)")
-    ap.add_argument("--batch", type=int, default=512, help="poses per jitted lift")
-    ap.add_argument("--out", default="", help=f"folder for {outputs}")
-
-
-def check_model_arguments(ap: argparse.ArgumentParser, args) -> None:
-    if not args.workdir and not args.bundled:
-        ap.error("expected at least one model: --workdir=RUN and/or --bundled")
-    if args.batch < 1 or args.max_poses < 0:
-        ap.error("--batch: expected >= 1; --max-poses: expected >= 0")
-
-
-def write_results(out: str, stem: str, results: dict, plot_fn) -> None:
-    """`out/<stem>.json` and `out/<stem>.png` (`plot_fn(path, results)`)."""
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, f"{stem}.json"), "w") as fh:
-        json.dump(results, fh, indent=1)
-    plot_fn(os.path.join(out, f"{stem}.png"), results)
-
-
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    model_arguments(ap, "cameras.json and cameras.png")
+    lifters.model_arguments(ap, "cameras.json and cameras.png")
     ap.add_argument("--cameras-per-pose", type=int, default=2, help="per camera family")
     ap.add_argument("--aim-3dhp", action="store_true", help="aim the 3DHP cameras at the track")
     args = ap.parse_args(argv)
-    check_model_arguments(ap, args)
+    lifters.check_model_arguments(ap, args)
 
     t0 = time.perf_counter()
-    models = load_models(args.workdir, args.bundled)
-    poses, _ = load_poses(args.data, args.split, args.max_poses)
+    models = lifters.load_models(args.workdir, args.bundled)
+    poses, _ = lifters.load_poses(args.data, args.split, args.max_poses)
     rows = build_rows(
         poses, seed=args.seed, cameras_per_pose=args.cameras_per_pose, aim_3dhp=args.aim_3dhp
     )
@@ -472,7 +364,7 @@ def main(argv=None) -> dict:
         "models": {},
     }
     for label, params, info in models:
-        scores = {name: score_row(params, rows[name], args.batch) for name in ROWS}
+        scores = {name: lifters.score_row(params, rows[name], args.batch) for name in ROWS}
         entry = {**info, "rows": {}}
         for name in ROWS:
             entry["rows"][name] = _json_row(scores[name], scores[RIG], TARGETS.get(name))
@@ -483,7 +375,7 @@ def main(argv=None) -> dict:
     results["wall_s"] = round(time.perf_counter() - t0, 1)
     print(markdown_table(results))
     if args.out:
-        write_results(args.out, "cameras", results, plot)
+        lifters.write_results(args.out, "cameras", results, plot)
     return results
 
 

@@ -81,7 +81,7 @@ def test_every_row_finite_with_ratios_json_and_plot(bench, npz, run, tmp_path, c
 
 
 def test_rig_row_is_the_mocap_pipeline_data(bench, npz):
-    poses, _ = bench.load_poses(str(npz), "val")
+    poses, _ = bench.lifters.load_poses(str(npz), "val")
     rig = bench.build_rows(poses)["h36m_rig"]
     ref = pipeline.make_lifting_data({"name": "mocap", "path": str(npz), "rig": "h36m"}, "val")
     np.testing.assert_array_equal(rig["x2d"], ref["x2d"])
@@ -89,7 +89,7 @@ def test_rig_row_is_the_mocap_pipeline_data(bench, npz):
 
 
 def test_family_cameras_keep_their_ranges_and_see_the_whole_person(bench, npz):
-    poses, _ = bench.load_poses(str(npz), "val")
+    poses, _ = bench.lifters.load_poses(str(npz), "val")
     rows = bench.build_rows(poses, cameras_per_pose=2)
     for name, cfg in bench.camera_families().items():
         row = rows[name]
@@ -114,7 +114,7 @@ def test_family_cameras_keep_their_ranges_and_see_the_whole_person(bench, npz):
 
 
 def test_3dhp_cameras_see_the_person_upright(bench, npz):
-    poses, _ = bench.load_poses(str(npz), "val")
+    poses, _ = bench.lifters.load_poses(str(npz), "val")
     row = bench.build_rows(poses)["mpi_inf_3dhp_test"]
     assert row["meta"]["kept"] > 0.8 * 2 * 20  # both cameras see most of the walk
     # The world's up (z) is up in both images (image y points down): a point 0.5 m above
@@ -151,7 +151,7 @@ def test_bodies_benchmark_rows_ratios_and_body_lengths(npz, run, tmp_path, capsy
     from epoch_jax import skeleton
     from epoch_jax.data import augment
 
-    poses, _ = bodies.camera_bench.load_poses(str(npz), "val")
+    poses, _ = bodies.lifters.load_poses(str(npz), "val")
     types = bodies.body_types(poses)
     ratios = types["h36m"] / types["h36m"].mean(1, keepdims=True)
     np.testing.assert_allclose(
