@@ -164,8 +164,13 @@ def test_the_wheel_carries_the_bundled_model_and_the_commands(tmp_path):
     # The dependencies (jax, flax, ...) from this environment, after the wheel's own files.
     deps = [p for p in sys.path if p.endswith("site-packages")]
     (site / "zz_deps.pth").write_text("\n".join(deps) + "\n")
+    # One Python process of the fresh venv: the bundled lift, every subcommand's help and a
+    # user error, through the installed console script's own entry point (each a process of
+    # its own would import jax again: the test's cost, not its meaning).
     script = textwrap.dedent(
         """
+        import contextlib, io, sys
+        from importlib.metadata import entry_points
         import numpy as np, epoch_jax
         from epoch_jax import camera
         assert "site-packages" in epoch_jax.__file__ and "{root}" not in epoch_jax.__file__
@@ -175,9 +180,27 @@ def test_the_wheel_carries_the_bundled_model_and_the_commands(tmp_path):
         y = np.random.default_rng(0).normal(0, 150, (17, 3)).astype(np.float32) + [0, 0, 1000]
         out = epoch_jax.lift(np.asarray(camera.project(y, cam)), cam)
         assert out.shape == (17, 3) and np.isfinite(out).all()
+        (script,) = entry_points(group="console_scripts", name="epoch-jax")
+        main = script.load()
+
+        def run(*args):
+            stdout, stderr = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+                try:
+                    main(list(args))
+                    code = 0
+                except SystemExit as exit:
+                    code = exit.code
+            return code, stdout.getvalue(), stderr.getvalue()
+
+        for sub in ("train", "evaluate", "demo", "lift-video", "export"):
+            code, text, err = run(sub, "--help")
+            assert code == 0 and f"usage: epoch-jax {{sub}}" in text, (sub, code, err)
+        code, _, err = run("evaluate", "--dataset=h36m", "--config.data.path={none}")
+        assert code == 2 and "Dataset not found" in err, (code, err)
         print("ok", epoch_jax.__file__)
         """
-    ).format(root=ROOT)
+    ).format(root=ROOT, none=tmp_path / "none")
     python = env_dir / "bin" / "python"
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     res = subprocess.run(
@@ -185,19 +208,11 @@ def test_the_wheel_carries_the_bundled_model_and_the_commands(tmp_path):
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.startswith("ok")
-
-    def command(*args):
-        return subprocess.run(
-            [env_dir / "bin" / "epoch-jax", *args],
-            capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300,
-        )  # fmt: skip
-
-    for sub in ("train", "evaluate", "demo", "lift-video", "export"):
-        res = command(sub, "--help")
-        assert res.returncode == 0 and f"usage: epoch-jax {sub}" in res.stdout, res.stderr
-    # The model's default config comes from the wheel: a misspelt field of it is refused.
-    res = command("train", "--model=liftnet", "--config.train.stepz=1")
+    # The installed executable itself; the model's default config comes from the wheel: a
+    # misspelt field of it is refused.
+    res = subprocess.run(
+        [env_dir / "bin" / "epoch-jax", "train", "--model=liftnet", "--config.train.stepz=1"],
+        capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300,
+    )  # fmt: skip
     assert res.returncode == 2, res.stderr[-2000:]
     assert "config.train has no field 'stepz'; Did you mean \"steps\"" in res.stderr
-    res = command("evaluate", "--dataset=h36m", f"--config.data.path={tmp_path / 'none'}")
-    assert res.returncode == 2 and "Dataset not found" in res.stderr, res.stderr[-2000:]
