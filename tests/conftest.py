@@ -1,5 +1,5 @@
-"""Test configuration: fake CPU devices for the sharding tests, fp32 matmuls, and one
-persistent compilation cache for the whole run.
+"""Test configuration: fake CPU devices for the sharding tests, fp32 matmuls, XLA's backend
+optimisation off, and one persistent compilation cache for the whole run.
 
 The device count must be set before JAX initialises its backend, so it happens here, at
 collection time, before any test module touches JAX.
@@ -19,7 +19,12 @@ from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8")
+# 8 fake CPU devices; and XLA's backend (LLVM) optimisation off: the suite checks results,
+# not speed, and its time is mostly compilation of small programs (a third less with it off;
+# every test passes either way). Subprocesses inherit both.
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0"
+)
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax
