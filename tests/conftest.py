@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 
 # 8 fake CPU devices; and XLA's backend (LLVM) optimisation off: the suite checks results,
-# not speed, and its time is mostly compilation of small programs (a third less with it off;
-# every test passes either way). Subprocesses inherit both.
+# not speed, and much of its time is compiling small programs (the compile-heavy benchmark
+# tests: 35 -> 22 s; every test passes either way). Subprocesses inherit both.
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0"
 )
