@@ -317,10 +317,11 @@ def _lifting_split(data: Any, split: str) -> dict:
     return {"x2d": x2d, "y3d": y3d, "cam": cam}
 
 
-def initial_params(config, source: str, fresh: Any) -> Any:
+def initial_params(config, source: str) -> Any:
     """The params a fine-tuning run starts from (`config.train.init_from`): the bundled
-    model's ("bundled") or a LiftNet run's (its newest checkpoint), as float32, after checking
-    that they are a network of `config.model` (`fresh`: the random init's params)."""
+    model's ("bundled") or a LiftNet run's (its newest checkpoint), after checking that they
+    are a network of `config.model` (the reader checks they fit their own model config; the
+    loop copies the state before it donates it, so the bundle's cached arrays stay intact)."""
     try:
         network, meta = inference.load_liftnet(None if source == "bundled" else source)
     except FileNotFoundError as err:
@@ -333,13 +334,8 @@ def initial_params(config, source: str, fresh: Any) -> Any:
             f"({ {k: meta['model_config'].get(k) for k in diff} } against "
             f"{ {k: want[k] for k in diff} }); set those config.model fields to match"
         )
-    params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), network.variables["params"])
-    if jax.tree.structure(params) != jax.tree.structure(fresh) or any(
-        a.shape != b.shape for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(fresh))
-    ):
-        raise ConfigError(f"config.train.init_from={source!r}: its parameters do not fit")
     _log.info("LiftNet: starting from %s (step %s)", source, meta.get("step"))
-    return params
+    return network.variables["params"]
 
 
 class LiftNetTask:
@@ -439,9 +435,9 @@ class LiftNetTask:
         k_init, k_flow = jax.random.split(key)
         prior = self.flow_prior(config, k_flow, train)
         state, step = self.make_state(config, k_init, prior, self.bone_prior(config, train))
-        source = str(config.train.get("init_from", "") or "")
+        source = str(config.train.init_from)
         if source:
-            state = state.replace(params=initial_params(config, source, state.params))
+            state = state.replace(params=initial_params(config, source))
         return state, step
 
     @staticmethod
