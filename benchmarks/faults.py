@@ -10,7 +10,6 @@ faulted training process, and by tests/test_fault_injection.py.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -20,12 +19,10 @@ import sys
 import time
 from pathlib import Path
 
-# benchmarks/ is not a package: workdirs.py (its TMP_MARK, orbax's step suffix) by path.
-_WORKDIRS = importlib.util.spec_from_file_location(
-    "faults_workdirs", Path(__file__).with_name("workdirs.py")
-)
-workdirs = importlib.util.module_from_spec(_WORKDIRS)
-_WORKDIRS.loader.exec_module(workdirs)
+# benchmarks/ is not a package: its modules import each other from this folder.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import workdirs
 
 REPO = Path(__file__).resolve().parents[1]
 TRAIN_PY = REPO / "train.py"

@@ -56,7 +56,6 @@ the torch worker) and `benchmarks/suite_parts.py` (`lift`, `e2e`, `bf16`), and w
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import signal
 import sys
@@ -65,14 +64,12 @@ import time
 import traceback
 from pathlib import Path
 
-# benchmarks/ is not a package: suite.py by path (its `load` for the other modules).
-_SUITE = importlib.util.spec_from_file_location(
-    "gpu_suite_suite", Path(__file__).with_name("suite.py")
-)
-suite = importlib.util.module_from_spec(_SUITE)
-_SUITE.loader.exec_module(suite)
-suite_step = suite.load("suite_step")
-suite_parts = suite.load("suite_parts")
+# benchmarks/ is not a package: its modules import each other from this folder.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import suite
+import suite_parts
+import suite_step
 
 SIZES = {
     "full": {

@@ -50,7 +50,6 @@ The machinery is in `benchmarks/faults.py` (running and killing train.py) and
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import random
 import shutil
@@ -60,13 +59,11 @@ import tempfile
 import time
 from pathlib import Path
 
-# benchmarks/ is not a package: faults.py by path, and the workdirs.py it loaded.
-_FAULTS = importlib.util.spec_from_file_location(
-    "kill_resume_faults", Path(__file__).with_name("faults.py")
-)
-faults = importlib.util.module_from_spec(_FAULTS)
-_FAULTS.loader.exec_module(faults)
-workdirs = faults.workdirs
+# benchmarks/ is not a package: its modules import each other from this folder.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import faults
+import workdirs
 
 # Places that happen only at checkpoint steps.
 CKPT_POINTS = (

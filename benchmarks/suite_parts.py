@@ -4,16 +4,14 @@ at large batches, EPOCH end to end from images, and bf16 against fp32 training.
 
 from __future__ import annotations
 
-import importlib.util
+import sys
 import time
 from pathlib import Path
 
-# benchmarks/ is not a package: suite.py by path (its `load` for the other modules).
-_SUITE = importlib.util.spec_from_file_location(
-    "gpu_suite_suite", Path(__file__).with_name("suite.py")
-)
-suite = importlib.util.module_from_spec(_SUITE)
-_SUITE.loader.exec_module(suite)
+# benchmarks/ is not a package: its modules import each other from this folder.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import suite
 
 # bf16 against fp32 training (the `bf16` part): the first step's loss (the same parameters,
 # batch and angles: rounding alone), and the means over windows of `window` steps (the runs'

@@ -15,12 +15,10 @@ import threading
 import time
 from pathlib import Path
 
-# benchmarks/ is not a package: suite.py by path (its `load` for the other modules).
-_SUITE = importlib.util.spec_from_file_location(
-    "gpu_suite_suite", Path(__file__).with_name("suite.py")
-)
-suite = importlib.util.module_from_spec(_SUITE)
-_SUITE.loader.exec_module(suite)
+# benchmarks/ is not a package: its modules import each other from this folder.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import suite
 
 REFERENCE_GFLOP_256 = 21.9  # the reference's docstring (../shared/benchmarks/README.md)
 # Seconds of the budget the torch worker's set-up (torch.compile) may not eat into: the parts
