@@ -215,11 +215,19 @@ def write_config(directory: Path, *, num_train: int = NUM_TRAIN, num_val: int = 
 
 
 def child_env(cache_dir: str | os.PathLike | None = None, hash_seed: int = 0) -> dict[str, str]:
-    """The environment of a training process: CPU, one device, no inherited XLA flags (the
-    test suite's fake devices), Python hash seed `hash_seed` (the campaign gives every process
-    another one: results must not depend on it); optionally a compilation cache."""
+    """The environment of a training process: CPU, one device (the inherited XLA flags less a
+    fake device count, such as the test suite's), Python hash seed `hash_seed` (the campaign
+    gives every process another one: results must not depend on it); optionally a compilation
+    cache."""
     drop = ("XLA_FLAGS", FAULT_ENV, FAULT_LOG_ENV, FSIZE_ENV)
     env = {k: v for k, v in os.environ.items() if k not in drop}
+    xla_flags = [
+        flag
+        for flag in os.environ.get("XLA_FLAGS", "").split()
+        if not flag.startswith("--xla_force_host_platform_device_count")
+    ]
+    if xla_flags:  # e.g. the suite's backend optimisation level: every process the same
+        env["XLA_FLAGS"] = " ".join(xla_flags)
     env.update(JAX_PLATFORMS="cpu", PYTHONHASHSEED=str(hash_seed))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     if cache_dir is not None:

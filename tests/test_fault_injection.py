@@ -123,6 +123,15 @@ def test_compare_runs_sees_a_difference(campaign, tmp_path):
     assert "flow_prior.npz missing" in diffs
 
 
+def test_training_processes_get_one_device_and_the_other_xla_flags(monkeypatch):
+    monkeypatch.setenv(
+        "XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0"
+    )
+    assert faults.child_env()["XLA_FLAGS"] == "--xla_backend_optimization_level=0"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=8")
+    assert "XLA_FLAGS" not in faults.child_env()
+
+
 # ----------------------------------------------------------------------------- write failures
 def _tiny_state(value: float = 1.0):
     import jax.numpy as jnp

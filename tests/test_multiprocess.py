@@ -115,8 +115,10 @@ def test_two_processes_give_the_loss_curve_of_one(tmp_path):
 
     workdir = tmp_path / "two"
     env = dict(os.environ)
+    # 4 devices each; the other flags (conftest.py's optimisation level) as in this process.
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "device_count" not in f]
     env.update(
-        XLA_FLAGS="--xla_force_host_platform_device_count=4",
+        XLA_FLAGS=" ".join(["--xla_force_host_platform_device_count=4", *flags]),
         JAX_PLATFORMS="cpu",
         JAX_DEFAULT_MATMUL_PRECISION="highest",  # as conftest.py sets for this process
         PYTHONPATH=os.pathsep.join([str(REPO / "tests"), str(REPO), env.get("PYTHONPATH", "")]),

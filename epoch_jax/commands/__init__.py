@@ -8,20 +8,19 @@ stack (`epoch_jax.arguments`) and one error boundary (`epoch_jax.cli`) for all o
 
 from __future__ import annotations
 
+import importlib
 import sys
 from collections.abc import Sequence
 
-from epoch_jax import demo, export_pretrained, lift_video
-from epoch_jax.commands import evaluate, train
-
 PROG = "epoch-jax"
-# Subcommand -> (its `main(argv, prog=...)`, one line of help).
+# Subcommand -> (the module whose `main(argv, prog=...)` runs it, one line of help). Imported
+# when chosen, so that a command starts without the others' imports (the demo's matplotlib).
 COMMANDS = {
-    "train": (train.main, "train one model (flow, liftnet, regnet)"),
-    "evaluate": (evaluate.main, "evaluate a run or the bundled model"),
-    "demo": (demo.main, "lift the person in one photo"),
-    "lift-video": (lift_video.main, "lift a detector's keypoints of a video"),
-    "export": (export_pretrained.main, "export a LiftNet run as a model bundle"),
+    "train": ("epoch_jax.commands.train", "train one model (flow, liftnet, regnet)"),
+    "evaluate": ("epoch_jax.commands.evaluate", "evaluate a run or the bundled model"),
+    "demo": ("epoch_jax.demo", "lift the person in one photo"),
+    "lift-video": ("epoch_jax.lift_video", "lift a detector's keypoints of a video"),
+    "export": ("epoch_jax.export_pretrained", "export a LiftNet run as a model bundle"),
 }
 USAGE = f"usage: {PROG} {{{','.join(COMMANDS)}}} [--help] ...\n\n" + "\n".join(
     f"  {name:<11} {text}" for name, (_, text) in COMMANDS.items()
@@ -40,4 +39,4 @@ def main(argv: Sequence[str] | None = None) -> None:
             f"{PROG}: error: unknown command {name!r}; choose one of {list(COMMANDS)}\n"
         )
         raise SystemExit(2)
-    COMMANDS[name][0](rest, prog=f"{PROG} {name}")
+    importlib.import_module(COMMANDS[name][0]).main(rest, prog=f"{PROG} {name}")
