@@ -1,8 +1,10 @@
-"""Test configuration: fake CPU devices for the sharding tests, fp32 matmuls, XLA's backend
-optimisation off, and one persistent compilation cache for the whole run.
+"""Test configuration: fake CPU devices for the sharding tests, fp32 matmuls, XLA:CPU's
+quick-compile flags (tests/suite_flags.py), and one persistent compilation cache for the whole
+run.
 
-The device count must be set before JAX initialises its backend, so it happens here, at
-collection time, before any test module touches JAX.
+The XLA flags must be set before JAX initialises its backend, so it happens here, when pytest
+loads this file, before any test module touches JAX; pytest-xdist's workers and the
+subprocesses of the tests inherit them. `XLA_FLAGS` already set is kept as it is.
 
 The cache: many tests (and the `train.py` subprocesses they start) compile the same tiny
 training and lift steps; one XLA compilation cache shared by every pytest-xdist worker and
@@ -18,16 +20,13 @@ import uuid
 from pathlib import Path
 
 import pytest
+from suite_flags import suite_xla_flags
 
-# 8 fake CPU devices; and XLA's backend (LLVM) optimisation off: the suite checks results,
-# not speed, and much of its time is compiling small programs (the compile-heavy benchmark
-# tests: 35 -> 22 s; every test passes either way). Subprocesses inherit both.
-os.environ.setdefault(
-    "XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_backend_optimization_level=0"
-)
+# Set once, by the first process: xdist's workers and the tests' subprocesses inherit them.
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS") or suite_xla_flags()
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-import jax
+import jax  # after the flags above: JAX reads them once, when it starts
 
 jax.config.update("jax_default_matmul_precision", "highest")
 
