@@ -25,7 +25,10 @@ def xla_accepts(flags: str) -> bool:
     it does not know, so a child process tries them)."""
     probe = [sys.executable, "-c", "import jax; jax.numpy.zeros(1).block_until_ready()"]
     env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
-    return subprocess.run(probe, env=env, capture_output=True).returncode == 0
+    try:
+        return subprocess.run(probe, env=env, capture_output=True, timeout=120).returncode == 0
+    except subprocess.TimeoutExpired:  # a machine too busy to tell: the long-standing flags
+        return False
 
 
 def suite_xla_flags(accepts: Callable[[str], bool] = xla_accepts) -> str:
