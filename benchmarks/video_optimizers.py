@@ -54,7 +54,7 @@ def solve_lbfgs(theta0, data, given, fixed, contact0, weights, groups, steps, fp
         return theta
 
     theta = stage(theta0, contact0, steps // 2)
-    contact = video_refine._contacts_3d(loss(theta, contact0)[1][1], fps)
+    contact = video_refine._contacts_3d(loss(theta, contact0)[1][1], fps, data["floor_on"])
     theta = stage(theta, contact, steps - steps // 2)
     return video_refine._solution(theta, contact, loss, data, given, fixed, groups, ancestry)
 

@@ -225,3 +225,45 @@ def test_initial_floor_of_a_clip_and_of_feet_that_are_no_floor(clip):
             [rng.normal(0, 20, 60), rng.uniform(-600, 600, 60), rng.uniform(3000, 7000, 60)], -1
         )
     assert video_refine.initial_floor([bad]) is None
+
+
+def test_contacts_on_a_floor_and_without_one():
+    """On a floor a contact foot is low and still horizontally; without one (climbing, a box)
+    it is still in 3D, at any height, and it must not move along any axis."""
+    T = 9
+    world = np.zeros((T, 1, 17, 3), np.float32)
+    t = np.arange(T, dtype=np.float32)
+    right, left = video_refine.FEET
+    world[:, 0, right] = [0.0, 0.0, 400.0]  # still, on a box 310 mm above ankle height
+    world[:, 0, left] = np.stack([0 * t, 0 * t, video_refine.ANKLE_MM + 30.0 * t], -1)  # rising
+    feet = world[:, :, list(video_refine.FEET)]
+    on = np.asarray(video_refine._contacts_3d(feet, 20.0, True))[:, 0]
+    off = np.asarray(video_refine._contacts_3d(feet, 20.0, False))[:, 0]
+    assert (on[:, 0] < 0.01).all() and (off[:, 0] > 0.99).all()  # the foot on the box
+    # The rising foot (600 mm/s upwards) does not move horizontally: only without a floor is
+    # it seen to move.
+    assert (off[:, 1] < 0.01).all() and on[1, 1] > 0.5
+    np.testing.assert_array_equal(np.asarray(video_refine._slide_axes(True)), [1, 1, 0])
+    np.testing.assert_array_equal(np.asarray(video_refine._slide_axes(False)), [1, 1, 1])
+
+
+def test_without_floor_terms_the_still_feet_stay_still_in_3d(clip):
+    res = epoch_jax.refine_video(
+        clip["x2d"][:, None],
+        clip["conf"][:, None],
+        SIZE,
+        fps=FPS,
+        fov_deg=TRUE["fov"],
+        pitch_deg=TRUE["pitch"],
+        roll_deg=TRUE["roll"],
+        camera_height_mm=TRUE["height"],
+        weights={"floor": 0.0},
+    )
+    feet = res.pose_world[:, 0, list(video_refine.FEET)]
+    c = res.contact[:, 0]
+    both = c[1:] & c[:-1]
+    assert both.any()
+    step = np.linalg.norm(np.diff(feet, axis=0), axis=-1)  # all three axes
+    assert step[both].mean() <= 5.0, step[both].mean()
+    pa = float(np.mean(metrics.pa_mpjpe(res.pose_world[:, 0], clip["poses"])))
+    assert pa < float(np.mean(metrics.pa_mpjpe(clip["lift"], clip["poses"])))

@@ -116,7 +116,7 @@ WEIGHTS = {
     "accel": 0.3,
     "limbs": 1.0,
     "floor": 1.0,
-    "slide": 1.0,
+    "slide": 0.3,
     "upright": 0.3,
 }
 # Contact: a foot within CONTACT_HEIGHT_MM above ankle height and slower than
@@ -274,13 +274,19 @@ def _gm(r2):
     return r2 / (1.0 + r2 / GM_SCALE**2)
 
 
-def _contacts_3d(world, fps):
-    """(T, P, 2) soft contacts of the feet from world joints."""
-    feet = world[:, :, list(FEET), :]
+def _slide_axes(floor_on):
+    """(3,) the axes a contact foot must not move along: the floor's two, or all three where
+    there is no floor (a foot planted on a step or a box stands still too)."""
+    return jnp.stack([1.0, 1.0, 1.0 - jnp.asarray(floor_on, jnp.float32)])
+
+
+def _contacts_3d(feet, fps, floor_on=True):
+    """(T, P, 2) soft contacts of the feet from their (T, P, 2, 3) world positions: low and
+    still on a floor, still (in 3D) without one."""
     z = feet[..., 2] - ANKLE_MM
-    vel = jnp.gradient(feet[..., :2], axis=0) * fps
+    vel = jnp.gradient(feet, axis=0) * fps * _slide_axes(floor_on)
     speed = jnp.sqrt(jnp.sum(vel * vel, -1) + 1e-6)
-    low = jax.nn.sigmoid((CONTACT_HEIGHT_MM - z) / 15.0)
+    low = jnp.where(floor_on, jax.nn.sigmoid((CONTACT_HEIGHT_MM - z) / 15.0), 1.0)
     still = jax.nn.sigmoid((CONTACT_SPEED_MM_S - speed) / 50.0)
     return low * still
 
@@ -304,18 +310,21 @@ def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
     eacc = jnp.sum(aw * rho) / jnp.maximum(jnp.sum(aw) * 17.0, 1.0)
     fold = jax.nn.relu(losses.limb_fold(joints)) / 0.1  # (T, P, 4)
     elimb = jnp.sum(frame_w[..., None] * fold**2) / jnp.maximum(jnp.sum(frame_w) * 4.0, 1.0)
-    world = _world(joints, cam)
-    feet = world[:, :, list(FEET), :]
+    # Only the feet and the spine's ends are needed in the world: 4 of 17 joints per step.
+    key = jnp.stack([joints[:, :, j] for j in (*FEET, skeleton.ROOT, skeleton.NECK)], 2)
+    key = _world(key, cam)
+    feet = key[:, :, :2]
     fz = (feet[..., 2] - ANKLE_MM) / SIGMA_FLOOR_MM
     cw = contact * frame_w[..., None]
     below = jax.nn.relu(-fz - 1.0)
     efloor = (jnp.sum(cw * fz**2) + jnp.sum(frame_w[..., None] * below**2)) / jnp.maximum(
         jnp.sum(frame_w) * 2.0, 1.0
     )
-    step = (feet[1:, ..., :2] - feet[:-1, ..., :2]) * fps / SIGMA_SLIDE_MM_S
+    step = (feet[1:] - feet[:-1]) * _slide_axes(data["floor_on"]) * fps / SIGMA_SLIDE_MM_S
     sw = cw[1:] * cw[:-1]
-    eslide = jnp.sum(sw * jnp.sum(step**2, -1)) / jnp.maximum(jnp.sum(frame_w) * 2.0, 1.0)
-    spine = world[..., skeleton.NECK, :] - world[..., skeleton.ROOT, :]
+    # Geman-McClure: a "contact" foot that moves far is a wrong label, not a slide to undo.
+    eslide = jnp.sum(sw * _gm(jnp.sum(step**2, -1))) / jnp.maximum(jnp.sum(frame_w) * 2.0, 1.0)
+    spine = key[:, :, 3] - key[:, :, 2]
     cos_up = spine[..., 2] / jnp.sqrt(jnp.sum(spine * spine, -1) + 1e-6)
     lean = (1.0 - cos_up) / (1.0 - math.cos(math.radians(SIGMA_UP_DEG)))
     eup = jnp.sum(frame_w * _gm(lean)) / jnp.maximum(jnp.sum(frame_w), 1.0)
@@ -329,7 +338,7 @@ def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
         "upright": eup,
     }
     total = sum(weights[k] * v for k, v in terms.items())
-    return total, (terms, world)
+    return total, (terms, feet)
 
 
 def _solve(theta0, data, given, fixed, contact0, weights, groups, steps, fps):
@@ -351,17 +360,18 @@ def _solve(theta0, data, given, fixed, contact0, weights, groups, steps, fps):
     state = opt.init(theta0)
     half = steps // 2
     (theta, state, _), _ = jax.lax.scan(run, (theta0, state, contact0), None, length=half)
-    _, (_, world) = loss_fn(theta, contact0)
-    contact = _contacts_3d(world, fps)
+    _, (_, feet) = loss_fn(theta, contact0)
+    contact = _contacts_3d(feet, fps, data["floor_on"])
     (theta, state, _), _ = jax.lax.scan(run, (theta, state, contact), None, length=steps - half)
     return _solution(theta, contact, loss_fn, data, given, fixed, groups, ancestry)
 
 
 def _solution(theta, contact, loss_fn, data, given, fixed, groups, ancestry) -> dict:
     """What a solve returns of its final parameters (`loss_fn(theta, contact)`: `_loss`)."""
-    total, (terms, world) = loss_fn(theta, contact)
+    total, (terms, _) = loss_fn(theta, contact)
     cam = _camera_values(theta["cam"], given, fixed)
     joints, _, L = _joints_camera(theta, data, cam, groups, ancestry)
+    world = _world(joints, cam)
     return {
         "theta": theta,
         "loss": total,
@@ -491,12 +501,13 @@ def lower_ankle_spread(lifts: list, plane) -> float:
     return float(np.subtract(*np.percentile(z, [75, 25]))) if len(z) else float("inf")
 
 
-def initial_contacts(lift: np.ndarray, pitch, roll, height, fps) -> np.ndarray:
+def initial_contacts(lift: np.ndarray, pitch, roll, height, fps, floor_on=True) -> np.ndarray:
     """(T, 2) contacts of one person's (T, 17, 3) camera-frame lift (invalid frames
     interpolated) under the initial floor: `_contacts_3d` of the 5-frame-smoothed feet."""
     R = np.asarray(rotation(np.float32(pitch), np.float32(roll)), np.float64)
     world = _smooth(np.asarray(lift, np.float64)) @ R + np.array([0.0, 0.0, height])
-    c = _contacts_3d(jnp.asarray(world[:, None], jnp.float32), np.float32(fps))
+    feet = jnp.asarray(world[:, None, list(FEET)], jnp.float32)
+    c = _contacts_3d(feet, np.float32(fps), floor_on)
     return np.asarray(c[:, 0], np.float32)
 
 
@@ -688,12 +699,12 @@ def _refine(
         if floor_spread > FLAT_FLOOR_MM:
             # No flat floor under the people: its terms would bend them; the camera is assumed.
             held, no_floor = free, True
-            weights = dict(WEIGHTS, **(weights or {}), floor=0.0, slide=0.0)
+            weights = dict(WEIGHTS, **(weights or {}), floor=0.0)
             why = (
                 f"the lower foot's height varies by {floor_spread:.0f} mm (over "
-                f"{FLAT_FLOOR_MM:.0f}): no flat floor, no floor terms"
+                f"{FLAT_FLOOR_MM:.0f}): no flat floor, still feet held in place"
                 if math.isfinite(floor_spread)
-                else "no floor fits under the lifted feet and spines: no floor terms"
+                else "no floor fits under the lifted feet and spines: still feet held in place"
             )
         elif coverage < MIN_GROUND_MM:
             # Feet that cover no ground give no floor tilt and no focal length.
@@ -819,6 +830,8 @@ def _run(
         idx = np.flatnonzero(valid_p[:, p])
         span[idx[0] : idx[-1] + 1, p] = True
     w2d = (conf * np.where(filled, FILLED_WEIGHT, 1.0)) * valid_p[..., None]
+    # Without floor terms (no flat floor) a still foot is held still in 3D instead.
+    floor_on = float(dict(WEIGHTS, **(weights or {}))["floor"]) > 0.0
     thetas, contacts, inits = [], [], []
 
     for f0 in focal_starts:
@@ -852,7 +865,7 @@ def _run(
         if plane is None:
             plane = (assumed["pitch"], assumed["roll"], assumed["height"])
         for p, lp in enumerate(filled_lifts):
-            contact[:, p] = initial_contacts(lp, *plane, fps)
+            contact[:, p] = initial_contacts(lp, *plane, fps, floor_on)
         pitch0 = assumed["pitch"] if fixed["pitch"] else plane[0]
         roll0 = assumed["roll"] if fixed["roll"] else plane[1]
         height0 = assumed["height"] if fixed["height"] else plane[2]
@@ -887,6 +900,7 @@ def _run(
         "height": np.where(has_h, heights, 1.0).astype(np.float32),
         "has_height": has_h,
         "scale_free": np.bool_(fixed["height"]),
+        "floor_on": np.bool_(floor_on),
     }
     # The lift's directions and the gauge differ per restart: vmapped with theta.
     per_restart = {
