@@ -22,7 +22,9 @@ Metrics per clip, then the mean over clips (medians for the camera errors):
   least-squares fit to the truth); world_v: the rotation only (no scale);
 - lean_deg: the angle between the predicted and true spine (pelvis -> thorax) after the
   clip's rotation about the vertical;
-- accel (mm/frame^2): |second difference of the root-relative joints - the truth's|;
+- accel (mm/frame^2): |second difference of the root-relative joints - the truth's|, after
+  world_v's rotation about the vertical (the method's world and the truth's differ by the
+  camera's azimuth, which would turn the accelerations too);
 - slide (mm/frame): the horizontal step of a foot on the frames where the true foot is in
   contact (its step under 5 mm and its height within 30 mm of its lowest), in the method's
   world; bone_std (mm): the std over frames of each bone's length, mean over bones;
@@ -153,8 +155,9 @@ def score(pred: np.ndarray, gt: np.ndarray) -> dict:
     cos = np.sum(sp * sg, -1) / np.linalg.norm(sp, axis=-1) / np.linalg.norm(sg, axis=-1)
     out["lean_deg"] = float(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
     d2 = lambda a: a[2:] - 2 * a[1:-1] + a[:-2]
-    rel_p, rel_g = pred - pred[:, :1], gt - gt[:, :1]
-    out["accel"] = float(np.linalg.norm(d2(rel_p) - d2(rel_g), axis=-1).mean())
+    # In the frame of world_v (q, g: root-relative, turned about the vertical to the truth): the
+    # method's world and the truth's differ by the camera's azimuth, which turns every vector.
+    out["accel"] = float(np.linalg.norm(d2(q) - d2(g), axis=-1).mean())
     contact = _gt_contact(gt)
     feet = pred[:, list(video_refine.FEET)]
     step = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1)

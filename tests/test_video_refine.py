@@ -69,13 +69,31 @@ def clip():
         roll_deg=TRUE["roll"],
         camera_height_mm=TRUE["height"],
     )
-    lift = np.asarray(epoch_jax.lift(x2d, camera.from_image_size(*SIZE, fov_deg=TRUE["fov"])))
-    return {"poses": poses, "x2d": x2d, "conf": conf, "free": free, "given": given, "lift": lift}
+    level = camera.from_image_size(*SIZE, fov_deg=TRUE["fov"])
+    lift = np.asarray(epoch_jax.lift(x2d, level))
+    return {
+        "poses": poses,
+        "x2d": x2d,
+        "conf": conf,
+        "free": free,
+        "given": given,
+        "lift": lift,
+        # Camera frames: the accelerations are compared there (each world has its own yaw).
+        "poses_cam": np.asarray(camera.to_camera_frame(poses, cam)),
+        "lift_cam": np.asarray(camera.to_camera_frame(lift, level)),
+    }
 
 
 def _accel(p):
     rel = p - p[:, :1]
     return rel[2:] - 2 * rel[1:-1] + rel[:-2]
+
+
+def _accel_error(pred_cam, gt_cam) -> float:
+    """Mean |acceleration error| (mm/frame^2) of the root-relative joints, both (T, 17, 3) in
+    one camera frame (two worlds would differ by a turn about the vertical, which turns the
+    accelerations too)."""
+    return float(np.linalg.norm(_accel(pred_cam) - _accel(gt_cam), axis=-1).mean())
 
 
 def test_given_camera_values_are_kept_and_the_body_is_recovered(clip):
@@ -98,8 +116,8 @@ def test_given_camera_values_are_kept_and_the_body_is_recovered(clip):
     pa = float(np.mean(metrics.pa_mpjpe(pw, gt)))
     pa_lift = float(np.mean(metrics.pa_mpjpe(clip["lift"], gt)))
     assert pa < pa_lift, (pa, pa_lift)
-    acc = np.linalg.norm(_accel(pw) - _accel(gt), axis=-1).mean()
-    acc_lift = np.linalg.norm(_accel(clip["lift"]) - _accel(gt), axis=-1).mean()
+    acc = _accel_error(res.pose_camera[:, 0], clip["poses_cam"])
+    acc_lift = _accel_error(clip["lift_cam"], clip["poses_cam"])
     assert acc < acc_lift / 3, (acc, acc_lift)
     # Feet on the floor (ankle height) where in contact, and not sliding.
     feet = pw[:, list(video_refine.FEET)]
@@ -114,12 +132,20 @@ def test_given_camera_values_are_kept_and_the_body_is_recovered(clip):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 32: the acceleration error is above 10 mm/frame^2 and the focal length is "
-    "assumed, not found from the people (BENCHMARKS.md, 'Video refinement')",
+    reason="issue 32: 10.7 mm/frame^2 on this 53-frame clip (BENCHMARKS.md, 'Video refinement')",
 )
-def test_camera_and_smoothness_within_the_issue_targets(clip):
-    gt, pw = clip["poses"], clip["given"].pose_world[:, 0]
-    assert np.linalg.norm(_accel(pw) - _accel(gt), axis=-1).mean() <= 10.0
+def test_acceleration_error_within_the_issue_target(clip):
+    for res in (clip["given"], clip["free"]):
+        acc = _accel_error(res.pose_camera[:, 0], clip["poses_cam"])
+        assert acc <= 10.0, acc
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 32: the focal length is assumed, not found from the people (BENCHMARKS.md, "
+    "'Video refinement')",
+)
+def test_camera_within_the_issue_targets(clip):
     res = clip["free"]
     f_true = SIZE[0] / 2 / math.tan(math.radians(TRUE["fov"]) / 2)
     assert abs(res.focal_px / f_true - 1) <= 0.10
