@@ -8,7 +8,8 @@ and joint, so at 10,000 frames this step is most of `lift_video`'s refinement. T
 random (the step's cost does not depend on the values): one person, the bone groups of the
 default symmetric skeleton, every parameter of the camera free. `--baseline` runs the same
 measurement with another checkout's package in a fresh process, alternating with this one
-`--rounds` times (the machine is shared: compare the medians side by side). Prints one JSON
+`--rounds` times (the machine is shared: compare the medians side by side); `--xla_flags`
+sets this side's XLA_FLAGS (with `--baseline` set to this checkout: a flag's effect). Prints one JSON
 line per run and a summary line with the medians in ms per step.
 """
 
@@ -64,8 +65,10 @@ print(json.dumps({"ms_per_step": 1000 * float(np.median(times))}))
 """
 
 
-def _run(checkout: Path, frames: int, reps: int) -> float:
+def _run(checkout: Path, frames: int, reps: int, xla_flags: str | None = None) -> float:
     env = dict(os.environ, PYTHONPATH=str(checkout))
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
     out = subprocess.run(
         [sys.executable, "-c", _CHILD, str(frames), str(reps)],
         env=env,
@@ -82,6 +85,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--reps", type=int, default=20, help="timed steps per run")
     parser.add_argument("--baseline", default=None, help="another checkout, alternated")
+    parser.add_argument("--xla_flags", default=None, help="XLA_FLAGS of this side only")
     args = parser.parse_args(argv)
     sides = [("this", Path(__file__).resolve().parents[1])]
     if args.baseline:
@@ -89,7 +93,7 @@ def main(argv=None) -> dict:
     results = {name: [] for name, _ in sides}
     for r in range(args.rounds):
         for name, path in sides:
-            ms = _run(path, args.frames, args.reps)
+            ms = _run(path, args.frames, args.reps, args.xla_flags if name == "this" else None)
             results[name].append(ms)
             print(json.dumps({"round": r, "side": name, "frames": args.frames, "ms": round(ms, 2)}))
     t = time.strftime("%H:%M:%S")
