@@ -1,8 +1,15 @@
 """Video benchmark (issue 32, item 5): held-out motion filmed by random phone-like cameras,
 per-frame lift vs `epoch_jax.refine_video`.
 
-    .venv/bin/python benchmarks/video.py --data=../shared/data/cmu_mocap17_dev.npz \\
+    .venv/bin/python benchmarks/video.py [--data=../shared/data/cmu_mocap17_dev.npz] \\
         [--clips=18] [--frames=100] [--seed=0] [--out=DIR]
+
+Without `--data`: the dev mocap beside the checkout, else (a fresh clone) the committed
+excerpt tests/data/cmu_mocap17_excerpt.npz, whose 12 walks are val clips only.
+`--liftnet=WORKDIR`: the LiftNet to lift with. The bundled weights trained on every sequence
+of the dev mocap, these clips included; held-out figures need the bundle's held-out twin (its
+two stages with `--config.data.split.train=train` on `bodies.py --make-holdout`'s file:
+epoch_jax/pretrained/MODEL_CARD.md).
 
 Clips: the val split (subject 7, walking) and the unseen motion of `bodies.py
 --make-holdout` (`bodies.UNSEEN_MOTION`: sitting, bending, washing), windows of up to
@@ -62,6 +69,9 @@ from epoch_jax.inference import in_the_wild, lifter, video_refine
 from epoch_jax.objectives import metrics
 
 FPS = 20.0
+_ROOT = Path(__file__).resolve().parents[1]
+DEV_NPZ = _ROOT.parent / "shared" / "data" / "cmu_mocap17_dev.npz"
+EXCERPT_NPZ = _ROOT / "tests" / "data" / "cmu_mocap17_excerpt.npz"  # CMU 07, committed
 SIZES = ((1920, 1080), (1080, 1920))
 NOISE = 0.006  # of the person's height in px
 LOW_CONF_SHARE = 0.02
@@ -292,13 +302,28 @@ def markdown(summary: dict) -> str:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", default="../shared/data/cmu_mocap17_dev.npz")
+    ap.add_argument("--data", default=None, help=f"default: {DEV_NPZ}, else {EXCERPT_NPZ}")
     ap.add_argument("--clips", type=int, default=18)
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="")
+    ap.add_argument(
+        "--liftnet",
+        default=None,
+        help="a LiftNet run's workdir (the bundle's held-out twin); default: the bundle",
+    )
     args = ap.parse_args(argv)
-    params = lifter.load_liftnet()[0]
+    if args.data is None:
+        # A fresh clone has no ../shared: the committed excerpt's walks (no unseen motion).
+        args.data = str(DEV_NPZ if DEV_NPZ.exists() else EXCERPT_NPZ)
+        print(f"data: {args.data}", file=sys.stderr)
+    if args.liftnet is None:
+        print(
+            "liftnet: the bundled weights, which trained on these clips (every sequence of the "
+            "dev mocap): give --liftnet=<the held-out twin's workdir> for held-out figures",
+            file=sys.stderr,
+        )
+    params = lifter.load_liftnet(args.liftnet)[0]
     rows = []
     for k, (name, poses) in enumerate(clips(args.data, args.clips, args.frames)):
         for row in run_clip(params, name, poses.astype(np.float32), k, args.seed):
