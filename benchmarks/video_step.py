@@ -9,8 +9,8 @@ random (the step's cost does not depend on the values): one person, the bone gro
 default symmetric skeleton, every parameter of the camera free. `--baseline` runs the same
 measurement with another checkout's package in a fresh process, alternating with this one
 `--rounds` times (the machine is shared: compare the medians side by side); `--xla_flags`
-sets this side's XLA_FLAGS (with `--baseline` set to this checkout: a flag's effect). Prints one JSON
-line per run and a summary line with the medians in ms per step.
+sets this side's XLA_FLAGS (with `--baseline` set to this checkout: a flag's effect). Prints
+one JSON line per run and a summary line with the medians in ms per step.
 """
 
 from __future__ import annotations
