@@ -155,6 +155,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.loss.w_nf = 10.0  # the supplementary: 1, which does not train (see the docstring)
     # "h36m", "data", "range" or "batch" (training/liftnet_task.py)
     config.loss.bone_prior = "data"
+    # "data" / "range": '' computes the target from the training set; a mocap npz's path from
+    # that file's training role instead (the same data config, its path swapped).
+    config.loss.bone_prior_data = ""
     config.loss.bone_symmetry = 1.0  # "range": weight of its left = right term (losses.py)
     config.loss.l2d_unit = "pose"  # "pose": in units of the 2D pose's size; "px": the paper's
     config.loss.limbs = "unit"  # "unit": cosines, per-limb fold sign; "paper": eq. 3 as written

@@ -26,7 +26,10 @@ once; this is how ElePose's prior was obtained for Human3.6M, and it suits datas
 skeleton conventions), "range" (zero inside the central `BONE_RANGE_COVERAGE` of each bone's
 ratios over the training poses, quadratic outside: a population of bodies, for data whose
 proportions are augmented, `config.data.proportions`) or "batch" (the batch's own mean
-ratios, no external prior).
+ratios, no external prior). "data" and "range" read the training set's 3D poses, or with
+`config.loss.bone_prior_data` a path, the training role of that mocap npz through the same
+data config (its `path` swapped: the same split, label balance and augmentation), e.g. the
+dev mocap's proportions while training on a mixture of other skeletons.
 
 State: `training.state.TrainState` with `params` = LiftNet's Flax params and
 `extra = {"flow_prior": {"params", "low", "span"} | None, "bone_prior": (16,) | None}`.
@@ -68,6 +71,7 @@ from epoch_jax.training.state import TrainState
 LIFTED_PNG = "liftnet_lifted.png"
 SUPERVISIONS = ("none", "full")
 BONE_PRIORS = ("h36m", "data", "range", "batch")
+BONE_PRIORS_FROM_POSES = ("data", "range")  # the kinds `loss.bone_prior_data` may feed
 # `config.data.noise_2d.joint_profile`: the same std for every joint, or a detector's
 # (`keypoints.detector_noise_profile`: wrists and ankles noisiest).
 JOINT_PROFILES = ("uniform", "detector")
@@ -329,6 +333,44 @@ def initial_params(config, source: str) -> Any:
     return network.variables["params"]
 
 
+def bone_prior_source(config: ml_collections.ConfigDict) -> str:
+    """`config.loss.bone_prior_data`, checked: '' (the training set: configs written before
+    the field have none), or a mocap npz for a "data" / "range" target of a mocap run.
+
+    Raises:
+      ConfigError: a path with another bone prior or dataset, or a path that is no file.
+    """
+    path = str(config.loss.get("bone_prior_data", "") or "")
+    if not path:
+        return ""
+    kind, name = config.loss.bone_prior, config.data.get("name", "synthetic")
+    if kind not in BONE_PRIORS_FROM_POSES:
+        raise ConfigError(
+            f"config.loss.bone_prior_data={path!r}: only the {BONE_PRIORS_FROM_POSES} bone "
+            f"priors are computed from poses; config.loss.bone_prior is {kind!r}"
+        )
+    if name != "mocap":
+        raise ConfigError(
+            f"config.loss.bone_prior_data={path!r}: a mocap npz, for config.data.name='mocap' "
+            f"runs; config.data.name is {name!r}"
+        )
+    if not Path(path).is_file():
+        raise ConfigError(
+            f"config.loss.bone_prior_data: no such file {path!r} (a mocap npz, as "
+            "config.data.path; '' computes the target from the training set)"
+        )
+    return path
+
+
+def bone_prior_data(config: ml_collections.ConfigDict) -> dict:
+    """The training role of `config.loss.bone_prior_data`'s npz, as `make_lifting_data` makes
+    it with `config.data` and that path: {"y3d": (M, 17, 3) mm, ...}. The COCO route is off
+    (it changes the 2D only), so its `y3d` are the ones that file would train on."""
+    data = config.data.to_dict()
+    data.update(path=bone_prior_source(config), coco_fraction=0.0)
+    return pipeline.make_lifting_data(data, "train")
+
+
 class LiftNetTask:
     """LiftNet as a `training.task.Task` (stateless)."""
 
@@ -398,12 +440,17 @@ class LiftNetTask:
     @staticmethod
     def bone_prior(config: ml_collections.ConfigDict, train: dict) -> jax.Array | None:
         """The bone-ratio target of `config.loss.bone_prior`: (16,) ratios, a (2, 16) band
-        ("range"), or None (the batch mean)."""
+        ("range"), or None (the batch mean). "data" and "range" are computed from `train`'s
+        `y3d`, or from `bone_prior_data(config)`'s when `config.loss.bone_prior_data` is set."""
         kind = config.loss.bone_prior
         if kind == "h36m":
             return jnp.asarray(skeleton.BONE_RATIO_PRIOR)
         if kind == "batch":
             return None
+        source = bone_prior_source(config)
+        if source:
+            train = bone_prior_data(config)
+            _log.info("LiftNet: the %s bone-ratio target from %s", kind, source)
         y3d = np.asarray(train["y3d"])
         pick = np.linspace(0, len(y3d) - 1, min(len(y3d), _BONE_PRIOR_POSES)).astype(int)
         poses = jnp.asarray(y3d[pick])
@@ -415,6 +462,7 @@ class LiftNetTask:
     def prepare(self, config, workdir, key, train) -> ml_collections.ConfigDict:
         """The run's stand-in prior, fitted once into the workdir (`flow_task.prepare_prior`);
         `key` is `init_state`'s, so the prior is the one `init_state` alone would fit."""
+        bone_prior_source(config)  # a bad path fails before the prior's fit, not after
         _, k_flow = jax.random.split(key)
         views = lambda: frame_points(self.prior_views(config, train), config.flow.frame)
         return prepare_prior(config, workdir, k_flow, views, "LiftNet", warn=False)
