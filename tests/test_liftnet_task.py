@@ -12,9 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from epoch_jax.data import mocap, pipeline, synthetic
 from epoch_jax.geometry import camera
 from epoch_jax.inference import lifter
 from epoch_jax.objectives import losses
+from epoch_jax.runtime.errors import ConfigError
 from epoch_jax.training import liftnet_task, loop
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "liftnet.py"
@@ -215,6 +217,57 @@ def test_settings_errors():
         config[block][name] = bad
         with pytest.raises(ValueError, match=field.replace(".", r"\.")):
             liftnet_task.settings_from_config(config)
+
+
+def _mocap_npz(path, stretch_z):
+    """A small mocap npz (two train sequences, one val) of procedural poses, their heights
+    times `stretch_z` (other bone ratios than the unstretched file's)."""
+    poses = synthetic.sample_poses(0, 36) * np.array([1.0, 1.0, stretch_z], np.float32)
+    seqs = [poses[:12], poses[12:24], poses[24:]]
+    mocap.save_npz(path, seqs, seq_name=["a", "b", "c"], subject=["s1", "s1", "s2"],
+                   split=["train", "train", "val"])  # fmt: skip
+    return str(path)
+
+
+def _mocap_config(path):
+    config = get_config("tiny")
+    config.data.name, config.data.path = "mocap", path
+    return config
+
+
+@pytest.mark.parametrize("kind", ["data", "range"])
+def test_the_bone_target_from_another_file_is_that_file_as_the_training_set(tmp_path, kind):
+    train_path = _mocap_npz(tmp_path / "train.npz", 1.0)
+    other_path = _mocap_npz(tmp_path / "other.npz", 1.3)
+    config = _mocap_config(train_path)
+    config.loss.bone_prior = kind
+    train = pipeline.make_lifting_data(config.data, "train")
+    own = np.asarray(liftnet_task.LiftNetTask.bone_prior(config, train))
+    other_config = _mocap_config(other_path)
+    other_config.loss.bone_prior = kind
+    expected = liftnet_task.LiftNetTask.bone_prior(
+        other_config, pipeline.make_lifting_data(other_config.data, "train")
+    )
+    config.loss.bone_prior_data = other_path
+    got = np.asarray(liftnet_task.LiftNetTask.bone_prior(config, train))
+    np.testing.assert_array_equal(got, np.asarray(expected))
+    assert np.abs(got - own).max() > 0.02  # the file's proportions, not the training set's
+
+
+def test_a_bad_bone_prior_data_is_a_config_error_before_the_prior_fit(tmp_path):
+    path = _mocap_npz(tmp_path / "train.npz", 1.0)
+    config = _mocap_config(path)
+    assert config.loss.bone_prior_data == "" and get_config("anyone").loss.bone_prior_data == ""
+    config.loss.bone_prior_data = str(tmp_path / "missing.npz")
+    with pytest.raises(ConfigError, match=r"bone_prior_data: no such file .*missing\.npz"):
+        liftnet_task.LiftNetTask().prepare(config, tmp_path / "run", jax.random.key(0), None)
+    config.loss.bone_prior_data, config.loss.bone_prior = path, "h36m"
+    with pytest.raises(ConfigError, match=r"only the .* bone priors .* is 'h36m'"):
+        liftnet_task.LiftNetTask.bone_prior(config, None)
+    config = get_config("tiny")  # synthetic data
+    config.loss.bone_prior_data = path
+    with pytest.raises(ConfigError, match=r"config\.data\.name is 'synthetic'"):
+        liftnet_task.bone_prior_source(config)
 
 
 def test_paper_formulations_train(run):

@@ -442,12 +442,11 @@ class LiftNetTask:
         """The bone-ratio target of `config.loss.bone_prior`: (16,) ratios, a (2, 16) band
         ("range"), or None (the batch mean). "data" and "range" are computed from `train`'s
         `y3d`, or from `bone_prior_data(config)`'s when `config.loss.bone_prior_data` is set."""
-        kind = config.loss.bone_prior
+        kind, source = config.loss.bone_prior, bone_prior_source(config)
         if kind == "h36m":
             return jnp.asarray(skeleton.BONE_RATIO_PRIOR)
         if kind == "batch":
             return None
-        source = bone_prior_source(config)
         if source:
             train = bone_prior_data(config)
             _log.info("LiftNet: the %s bone-ratio target from %s", kind, source)
