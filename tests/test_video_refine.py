@@ -293,3 +293,25 @@ def test_without_floor_terms_the_still_feet_stay_still_in_3d(clip):
     assert step[both].mean() <= 5.0, step[both].mean()
     pa = float(np.mean(metrics.pa_mpjpe(res.pose_world[:, 0], clip["poses"])))
     assert pa < float(np.mean(metrics.pa_mpjpe(clip["lift"], clip["poses"])))
+
+
+def test_feet_still_in_the_image_are_contacts_on_a_known_floor():
+    """A lift's depth error moves a planted foot in 3D; its ankle keypoint stays still in the
+    image, which makes it a contact near the floor (`CONTACT_HEIGHT_2D_MM`)."""
+    T = 12
+    x2d = np.zeros((T, 1, 17, 2), np.float32)
+    x2d[..., 1] = np.linspace(0.0, 500.0, 17)  # a person 500 px tall
+    left = video_refine.FEET[1]
+    x2d[:, 0, left, 0] = 40.0 * np.arange(T)  # 8% of the height per frame
+    valid = np.ones((T, 1), bool)
+    valid[-1] = False
+    s = video_refine.still_2d(x2d, valid, np.array([500.0]))
+    assert (s[:-1, 0, 0] > 0.95).all() and (s[:, 0, 1] < 0.01).all() and (s[-1] == 0).all()
+    feet = np.zeros((T, 1, 2, 3), np.float32)
+    feet[..., 2] = video_refine.ANKLE_MM + 80.0  # above CONTACT_HEIGHT_MM, near the floor
+    feet[:, 0, 0, 1] = 30.0 * np.arange(T)  # drifting in depth by 30 mm per frame
+    feet[:, 0, 1, 0] = 30.0 * np.arange(T)  # the other foot swings
+    alone = np.asarray(video_refine._contacts_3d(feet, 20.0, True))
+    both = np.asarray(video_refine._contacts_3d(feet, 20.0, True, s))
+    assert alone[:, 0, 0].max() < 0.01 and both[:-1, 0, 0].min() > 0.9
+    assert both[:, 0, 1].max() < 0.01  # the ankle moving in the image is no contact

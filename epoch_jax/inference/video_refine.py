@@ -123,6 +123,13 @@ WEIGHTS = {
 # CONTACT_SPEED_MM_S horizontally (`_contacts_3d`).
 CONTACT_HEIGHT_MM = 60.0
 CONTACT_SPEED_MM_S = 300.0
+# An ankle keypoint that moves under 0.5% of the person's image height per frame (3-frame
+# smoothed; the detector noise is ~0.6% per frame before smoothing) is a contact too when the
+# lifted foot is within CONTACT_HEIGHT_2D_MM of ankle height, on a floor whose tilt is known:
+# the lift's depth noise moves planted feet in 3D (`still_2d`; BENCHMARKS.md "Video
+# refinement": on the tuning draw's walks, lifted by the held-out twin, sliding 5.0 -> 1.4).
+STILL_2D = 0.005
+CONTACT_HEIGHT_2D_MM = 150.0
 FEET = (3, 6)  # RFoot, LFoot (ankles)
 _MIN_DEPTH_MM = 100.0
 _PAD_FRAMES = 64  # clips are padded to a multiple (fewer compilations)
@@ -280,15 +287,28 @@ def _slide_axes(floor_on):
     return jnp.stack([1.0, 1.0, 1.0 - jnp.asarray(floor_on, jnp.float32)])
 
 
-def _contacts_3d(feet, fps, floor_on=True):
+def still_2d(x2d: np.ndarray, valid: np.ndarray, height_px: np.ndarray) -> np.ndarray:
+    """(T, P, 2) soft stillness of the ankles in the image: (T, P, 17, 2) px keypoints smoothed
+    over 3 frames, a speed under `STILL_2D` of the person's image height per frame."""
+    feet = _smooth(np.asarray(x2d, np.float64)[:, :, list(FEET)], 1)
+    speed = np.linalg.norm(np.gradient(feet, axis=0), axis=-1) / height_px[None, :, None]
+    still = 1.0 / (1.0 + np.exp(np.minimum((speed - STILL_2D) / (0.25 * STILL_2D), 50.0)))
+    return (still * valid[..., None]).astype(np.float32)
+
+
+def _contacts_3d(feet, fps, floor_on=True, still2d=None):
     """(T, P, 2) soft contacts of the feet from their (T, P, 2, 3) world positions: low and
-    still on a floor, still (in 3D) without one."""
+    still on a floor, still (in 3D) without one; with `still2d` ((T, P, 2), `still_2d`), also
+    a foot still in the image near the floor."""
     z = feet[..., 2] - ANKLE_MM
     vel = jnp.gradient(feet, axis=0) * fps * _slide_axes(floor_on)
     speed = jnp.sqrt(jnp.sum(vel * vel, -1) + 1e-6)
     low = jnp.where(floor_on, jax.nn.sigmoid((CONTACT_HEIGHT_MM - z) / 15.0), 1.0)
     still = jax.nn.sigmoid((CONTACT_SPEED_MM_S - speed) / 50.0)
-    return low * still
+    if still2d is None:
+        return low * still
+    low2 = jnp.where(floor_on, jax.nn.sigmoid((CONTACT_HEIGHT_2D_MM - z) / 15.0), 1.0)
+    return jnp.maximum(low * still, still2d * low2)
 
 
 def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
@@ -361,7 +381,7 @@ def _solve(theta0, data, given, fixed, contact0, weights, groups, steps, fps):
     half = steps // 2
     (theta, state, _), _ = jax.lax.scan(run, (theta0, state, contact0), None, length=half)
     _, (_, feet) = loss_fn(theta, contact0)
-    contact = _contacts_3d(feet, fps, data["floor_on"])
+    contact = _contacts_3d(feet, fps, data["floor_on"], data["still2d"])
     (theta, state, _), _ = jax.lax.scan(run, (theta, state, contact), None, length=steps - half)
     return _solution(theta, contact, loss_fn, data, given, fixed, groups, ancestry)
 
@@ -501,13 +521,16 @@ def lower_ankle_spread(lifts: list, plane) -> float:
     return float(np.subtract(*np.percentile(z, [75, 25]))) if len(z) else float("inf")
 
 
-def initial_contacts(lift: np.ndarray, pitch, roll, height, fps, floor_on=True) -> np.ndarray:
+def initial_contacts(
+    lift: np.ndarray, pitch, roll, height, fps, floor_on=True, still2d=None
+) -> np.ndarray:
     """(T, 2) contacts of one person's (T, 17, 3) camera-frame lift (invalid frames
     interpolated) under the initial floor: `_contacts_3d` of the 5-frame-smoothed feet."""
     R = np.asarray(rotation(np.float32(pitch), np.float32(roll)), np.float64)
     world = _smooth(np.asarray(lift, np.float64)) @ R + np.array([0.0, 0.0, height])
     feet = jnp.asarray(world[:, None, list(FEET)], jnp.float32)
-    c = _contacts_3d(feet, np.float32(fps), floor_on)
+    s2 = None if still2d is None else jnp.asarray(still2d[:, None], jnp.float32)
+    c = _contacts_3d(feet, np.float32(fps), floor_on, s2)
     return np.asarray(c[:, 0], np.float32)
 
 
@@ -724,7 +747,12 @@ def _refine(
     common = (size, fps / stride, params, assumed, fixed, heights, symmetric, steps, weights)
     # The checks' lift serves the solve where the camera set-up stayed as it was checked.
     prepared = {f0: (lift, plane)} if free and not held and stride == 1 else None
-    out = _run(x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, prepared)
+    # Feet still in the image are contacts too, on a floor whose tilt is known (given or
+    # estimated): pulled onto an assumed floor they bent the people.
+    contacts_2d = not no_floor and not {"pitch", "roll"} & set(held)
+    out = _run(
+        x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, prepared, contacts_2d
+    )
     out["no_floor"] = no_floor
     # Without a focal length the spread of the others measures the focal's: held first.
     searched = [k for k in free if k not in held]
@@ -751,7 +779,8 @@ def _refine(
                 spread[k], determined[k] = float("nan"), True
     final = _run(
         x2d, conf, filled, valid, size, fps, params, dict(assumed, focal=focal), fixed2,
-        heights, symmetric, steps, weights, [focal],
+        heights, symmetric, steps, weights, [focal], None,
+        contacts_2d and not {"pitch", "roll"} & set(held),
     )  # fmt: skip
     final.update(spread=spread, determined=determined, held=set(held), no_floor=no_floor)
     final["restarts"] = len(focal_starts)  # the search's, not the final run's one
@@ -805,6 +834,7 @@ def _run(
     weights,
     focal_starts,
     prepared=None,
+    contacts_2d=False,
 ):
     """The batched restarts of one camera set-up: the best one and the spreads. `prepared`:
     {focal: (lift, floor)} of `_floor_lift` on these frames, not lifted again."""
@@ -825,6 +855,8 @@ def _run(
         [SIGMA_2D * _person_height_px(x2d[:, p], valid_p[:, p]) for p in range(P)], np.float32
     )
     sigma_px = np.maximum(sigma_px, 1.0)
+    height_px = np.array([_person_height_px(x2d[:, p], valid_p[:, p]) for p in range(P)])
+    still = still_2d(x2d, valid_p, height_px) * np.float32(contacts_2d)
     span = np.zeros((Tp, P), bool)
     for p in range(P):
         idx = np.flatnonzero(valid_p[:, p])
@@ -865,7 +897,7 @@ def _run(
         if plane is None:
             plane = (assumed["pitch"], assumed["roll"], assumed["height"])
         for p, lp in enumerate(filled_lifts):
-            contact[:, p] = initial_contacts(lp, *plane, fps, floor_on)
+            contact[:, p] = initial_contacts(lp, *plane, fps, floor_on, still[:, p])
         pitch0 = assumed["pitch"] if fixed["pitch"] else plane[0]
         roll0 = assumed["roll"] if fixed["roll"] else plane[1]
         height0 = assumed["height"] if fixed["height"] else plane[2]
@@ -901,6 +933,7 @@ def _run(
         "has_height": has_h,
         "scale_free": np.bool_(fixed["height"]),
         "floor_on": np.bool_(floor_on),
+        "still2d": still,
     }
     # The lift's directions and the gauge differ per restart: vmapped with theta.
     per_restart = {
