@@ -67,13 +67,7 @@ def main() -> list[dict]:
     rng = np.random.default_rng(0)
     x2d = x2d + 0.006 * hpx * rng.standard_normal(x2d.shape).astype(np.float32)
     conf = np.full(x2d.shape[:2], 0.9, np.float32)
-    true = clip_def.TRUE
-    given = {
-        "fov_deg": true["fov"],
-        "pitch_deg": true["pitch"],
-        "roll_deg": true["roll"],
-        "camera_height_mm": true["height"],
-    }
+    given = clip_def.GIVEN
     adam, rows = video_refine._solve, []
     # Distinct step counts: each is a new static argument, so each compiles its own solver.
     for name, fn, steps in (

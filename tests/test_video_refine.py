@@ -22,6 +22,13 @@ from epoch_jax.objectives import metrics
 SIZE = (1920, 1080)
 FPS = 20.0
 TRUE = {"fov": 70.0, "pitch": 6.0, "roll": 1.5, "height": 1300.0}
+# `refine_video`'s keywords that give it the true camera.
+GIVEN = {
+    "fov_deg": TRUE["fov"],
+    "pitch_deg": TRUE["pitch"],
+    "roll_deg": TRUE["roll"],
+    "camera_height_mm": TRUE["height"],
+}
 
 
 def _walk() -> np.ndarray:
@@ -59,16 +66,7 @@ def clip():
     x2d = x2d + 0.006 * hpx * rng.standard_normal(x2d.shape).astype(np.float32)
     conf = np.full(x2d.shape[:2], 0.9, np.float32)
     free = epoch_jax.refine_video(x2d[:, None], conf[:, None], SIZE, fps=FPS)
-    given = epoch_jax.refine_video(
-        x2d[:, None],
-        conf[:, None],
-        SIZE,
-        fps=FPS,
-        fov_deg=TRUE["fov"],
-        pitch_deg=TRUE["pitch"],
-        roll_deg=TRUE["roll"],
-        camera_height_mm=TRUE["height"],
-    )
+    given = epoch_jax.refine_video(x2d[:, None], conf[:, None], SIZE, fps=FPS, **GIVEN)
     level = camera.from_image_size(*SIZE, fov_deg=TRUE["fov"])
     lift = np.asarray(epoch_jax.lift(x2d, level))
     return {
@@ -274,17 +272,8 @@ def test_contacts_on_a_floor_and_without_one():
 
 
 def test_without_floor_terms_the_still_feet_stay_still_in_3d(clip):
-    res = epoch_jax.refine_video(
-        clip["x2d"][:, None],
-        clip["conf"][:, None],
-        SIZE,
-        fps=FPS,
-        fov_deg=TRUE["fov"],
-        pitch_deg=TRUE["pitch"],
-        roll_deg=TRUE["roll"],
-        camera_height_mm=TRUE["height"],
-        weights={"floor": 0.0},
-    )
+    x2d, conf = clip["x2d"][:, None], clip["conf"][:, None]
+    res = epoch_jax.refine_video(x2d, conf, SIZE, fps=FPS, weights={"floor": 0.0}, **GIVEN)
     feet = res.pose_world[:, 0, list(video_refine.FEET)]
     c = res.contact[:, 0]
     both = c[1:] & c[:-1]

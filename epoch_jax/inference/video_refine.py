@@ -851,11 +851,8 @@ def _run(
     n_groups = int(groups.max()) + 1
     c = np.asarray([W / 2.0, H / 2.0], np.float32)
     uv_unit = 0.01 * float(np.hypot(W, H))
-    sigma_px = np.array(
-        [SIGMA_2D * _person_height_px(x2d[:, p], valid_p[:, p]) for p in range(P)], np.float32
-    )
-    sigma_px = np.maximum(sigma_px, 1.0)
     height_px = np.array([_person_height_px(x2d[:, p], valid_p[:, p]) for p in range(P)])
+    sigma_px = np.maximum(SIGMA_2D * height_px, 1.0).astype(np.float32)
     still = still_2d(x2d, valid_p, height_px) * np.float32(contacts_2d)
     span = np.zeros((Tp, P), bool)
     for p in range(P):
