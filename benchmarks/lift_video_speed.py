@@ -2,6 +2,7 @@
 
     python benchmarks/lift_video_speed.py [--frames=300,3000,10000] [--no_video] [--per_frame]
         [--baseline=/path/to/another/checkout] [--profile=DIR] [--npz=PATH]
+        [--compile_cache=cold|warm|off]
 
 A COCO keypoint results file of `--frames` frames (the dev mocap, ../shared/data, or `--npz`,
 its frames repeated to the length, walking 7 m in front of `camera.from_image_size`'s camera
@@ -16,6 +17,9 @@ without the skeleton video, `--per_frame` the runs with `--no_refine` (the refin
 by default). `--baseline=CHECKOUT` runs the same command with that
 checkout's package first (PYTHONPATH), so that before and after are measured side by side
 on the same machine.
+`--compile_cache`: each run starts with an empty compilation cache (`cold`, the default: a
+first run), after an untimed run of the same command (`warm`: any later run on a clip of
+that length), or without one (`off`); a baseline without the cache ignores it.
 `--profile=DIR` runs each command under cProfile and writes DIR/<label>_<frames>.txt (the
 30 costliest functions by cumulative time). Prints one JSON line per run: label, frames,
 video (on/off), seconds, the mp4's bytes, bytes per frame and the mp4's frame size.
@@ -65,7 +69,17 @@ def keypoint_file(path: Path, n: int, npz: Path) -> Path:
     return path
 
 
-def run_one(label, package_root, kp: Path, n: int, video: bool, out: Path, profile, refine=True):
+def run_one(
+    label,
+    package_root,
+    kp: Path,
+    n: int,
+    video: bool,
+    out: Path,
+    profile,
+    refine=True,
+    cache="cold",
+):
     argv = [str(kp), f"--image_size={SIZE[0]},{SIZE[1]}", f"--out={out}", "--bvh", "--glb"]
     if not video:
         argv.append("--no_video")
@@ -78,6 +92,16 @@ def run_one(label, package_root, kp: Path, n: int, video: bool, out: Path, profi
         cmd += ["-m", "cProfile", "-o", str(prof)]
     cmd += ["-m", "epoch_jax.apps.lift_video", *argv]
     env = {**os.environ, "PYTHONPATH": str(package_root), "TQDM_DISABLE": "1"}
+    # The commands' compilation cache (epoch_jax.runtime.compile_cache): a fresh folder per
+    # run ("cold": a first run), the same after an untimed run of the same command ("warm":
+    # every later run of a clip of that length), or none ("off").
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env["EPOCH_JAX_COMPILE_CACHE"] = (
+        "off" if cache == "off" else str(out.parent / f"xla_{out.name}")
+    )
+    if cache == "warm":
+        subprocess.run([sys.executable, "-m", "epoch_jax.apps.lift_video", *argv],
+                       cwd=package_root, env=env, capture_output=True, check=True)  # fmt: skip
     t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run(cmd, cwd=package_root, env=env, capture_output=True, text=True)
     seconds, c1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -85,7 +109,7 @@ def run_one(label, package_root, kp: Path, n: int, video: bool, out: Path, profi
     if proc.returncode != 0:
         raise SystemExit(f"{label}: exit {proc.returncode}\n{proc.stderr[-2000:]}")
     mp4 = out / "skeleton.mp4"
-    row = {"label": label, "frames": n, "video": video, "refine": refine,
+    row = {"label": label, "frames": n, "video": video, "refine": refine, "cache": cache,
            "seconds": round(seconds, 2), "cpu_s": round(cpu, 2)}  # fmt: skip
     if mp4.is_file():
         cap = cv2.VideoCapture(str(mp4))
@@ -109,6 +133,10 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--baseline", default=None, help="another checkout, run first")
     parser.add_argument("--profile", default=None, help="a folder for cProfile reports")
     parser.add_argument("--npz", default=str(DEV_NPZ), help="H36M-17 mocap npz (poses)")
+    parser.add_argument(
+        "--compile_cache", default="cold", choices=("cold", "warm", "off"),
+        help="the commands' compilation cache: empty, filled by an untimed run, or none",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     profile = Path(args.profile) if args.profile else None
     if profile is not None:
@@ -127,7 +155,7 @@ def main(argv=None) -> list[dict]:
                 runs.insert(0, ("before", Path(args.baseline).resolve(), True, True))
             for label, root, video, refine in runs:
                 out = Path(tmp) / f"out_{label}_{n}_{video}_{refine}"
-                row = run_one(label, root, kp, n, video, out, profile, refine)
+                row = run_one(label, root, kp, n, video, out, profile, refine, args.compile_cache)
                 print(json.dumps(row), flush=True)
                 rows.append(row)
     return rows

@@ -27,6 +27,9 @@ from suite_flags import suite_xla_flags
 # Set once, by the first process: xdist's workers and the tests' subprocesses inherit them.
 os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS") or suite_xla_flags()
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The commands' own cache in the user's home (epoch_jax.runtime.compile_cache): never from a
+# test; the run's cache below is JAX's own variable, which the commands leave to JAX.
+os.environ.setdefault("EPOCH_JAX_COMPILE_CACHE", "off")
 
 import jax  # after the flags above: JAX reads them once, when it starts
 

@@ -63,7 +63,7 @@ from epoch_jax.geometry import camera, keypoints, skeleton
 from epoch_jax.geometry.camera import Camera
 from epoch_jax.inference import end_to_end, in_the_wild, lifter
 from epoch_jax.motion import motion_files
-from epoch_jax.runtime import arguments, cli, errors
+from epoch_jax.runtime import arguments, cli, compile_cache, errors
 from epoch_jax.runtime.errors import MissingFileError
 from epoch_jax.runtime.run_files import CheckpointError
 
@@ -224,6 +224,7 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> dict:
 def _run(argv: list[str], prog: str) -> dict:
     parser = build_parser(prog)
     args = parser.parse_args(argv)
+    compile_cache.enable()  # before anything compiles (epoch_jax.runtime.compile_cache)
     if not Path(args.image).is_file():  # before OpenCV, which warns on stderr natively
         _user_error(f"{args.image}: no such image file")
     try:

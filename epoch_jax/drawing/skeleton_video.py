@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fractions
+import os
 import subprocess
 import sys
 import tempfile
@@ -46,6 +47,13 @@ FALLBACK_FOURCC = "mp4v"
 _LEFT, _RIGHT, _CENTER = (180, 119, 31), (40, 39, 214), (70, 70, 70)
 _FILLED = (14, 127, 255)
 CANVAS = 235  # the background grey of the 3D panels and the video-less canvas
+
+
+def encoder_threads() -> int:
+    """ffmpeg's encoding threads: the cores but one, which draws the frames. On 2 cores one
+    thread took 1.86 ms of CPU per frame against 2.25 with x264's own choice, for the same
+    bytes (1,500 dev-mocap frames at 1,360 x 360, BENCHMARKS.md "lift_video's speed")."""
+    return max(1, (os.cpu_count() or 2) - 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +137,8 @@ def _ffmpeg_command(exe: str, path: Path, size: tuple[int, int], fps: float) -> 
         exe, "-y", "-nostdin", "-loglevel", "error",
         "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{size[0]}x{size[1]}", "-r", rate,
         "-i", "-", "-an",
-        "-c:v", "libx264", "-preset", H264_PRESET, "-crf", str(H264_CRF), "-pix_fmt", "yuv420p",
+        "-c:v", "libx264", "-preset", H264_PRESET, "-crf", str(H264_CRF),
+        "-threads", str(encoder_threads()), "-pix_fmt", "yuv420p",
         str(path),
     ]  # fmt: skip
 
