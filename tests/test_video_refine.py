@@ -323,3 +323,18 @@ def test_limb_fold_from_the_bones_is_the_losses_limb_fold_of_the_joints():
     got = np.asarray(video_refine._limb_fold(jnp.asarray(d), jnp.asarray(L), ancestry))
     assert (want > 0.05).any() and (want < -0.05).any()  # both folds are in the draw
     np.testing.assert_allclose(got, want, atol=2e-6)
+
+
+def test_a_given_camera_over_no_flat_floor_drops_the_floor_terms(clip):
+    """The floor checks run when the camera is given too: the same walk climbing 400 mm over
+    the clip (a ramp) through the true camera keeps its climb, with one line saying why."""
+    poses = clip["poses"].copy()
+    rise = np.linspace(0.0, 400.0, len(poses), dtype=np.float32)
+    poses[..., 2] += rise[:, None]
+    x2d = np.asarray(camera.project(poses, _camera(clip["poses"])), np.float32)
+    res = epoch_jax.refine_video(x2d[:, None], clip["conf"][:, None], SIZE, fps=FPS, **GIVEN)
+    assert any(w.startswith("floor: ") and "no flat floor" in w for w in res.warnings)
+    # Not bent onto the level floor: as close to the truth as the same walk on the flat.
+    climb = float(np.mean(metrics.pa_mpjpe(res.pose_world[:, 0], poses)))
+    flat = float(np.mean(metrics.pa_mpjpe(clip["given"].pose_world[:, 0], clip["poses"])))
+    assert climb <= 1.1 * flat, (climb, flat)

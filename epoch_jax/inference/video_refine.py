@@ -732,30 +732,30 @@ def _refine(
     is searched."""
     free = [k for k in fixed if not fixed[k]]
     held, why, no_floor = [], "", False
-    if free:
-        f0 = (
-            assumed["focal"] if fixed["focal"] else camera.focal_from_fov(max(size), restart_fov[0])
+    f0 = assumed["focal"] if fixed["focal"] else camera.focal_from_fov(max(size), restart_fov[0])
+    # On every clip, a given camera too: knowing the camera does not make the floor flat, and
+    # the floor terms on a clip without one (climbing, a box) bent the people (BENCHMARKS.md).
+    lift, plane, floor_spread, coverage = _floor_lift(
+        params, x2d, valid, size, f0, assumed, fixed, checks=True
+    )
+    if floor_spread > FLAT_FLOOR_MM:
+        # No flat floor under the people: its terms would bend them; the camera is assumed.
+        held, no_floor = free, True
+        weights = dict(WEIGHTS, **(weights or {}), floor=0.0)
+        why = (
+            f"the lower foot's height varies by {floor_spread:.0f} mm (over "
+            f"{FLAT_FLOOR_MM:.0f}): no flat floor, still feet held in place"
+            if math.isfinite(floor_spread)
+            else "no floor fits under the lifted feet and spines: still feet held in place"
         )
-        lift, plane, floor_spread, coverage = _floor_lift(
-            params, x2d, valid, size, f0, assumed, fixed, checks=True
+        if not free:
+            warnings.append(f"floor: {why}")
+    elif free and coverage < MIN_GROUND_MM:
+        # Feet that cover no ground give no floor tilt and no focal length.
+        held = [k for k in free if k != "height"]
+        why = (
+            f"the feet cover {coverage / 1000:.2f} m of ground (under {MIN_GROUND_MM / 1000:.1f} m)"
         )
-        if floor_spread > FLAT_FLOOR_MM:
-            # No flat floor under the people: its terms would bend them; the camera is assumed.
-            held, no_floor = free, True
-            weights = dict(WEIGHTS, **(weights or {}), floor=0.0)
-            why = (
-                f"the lower foot's height varies by {floor_spread:.0f} mm (over "
-                f"{FLAT_FLOOR_MM:.0f}): no flat floor, still feet held in place"
-                if math.isfinite(floor_spread)
-                else "no floor fits under the lifted feet and spines: still feet held in place"
-            )
-        elif coverage < MIN_GROUND_MM:
-            # Feet that cover no ground give no floor tilt and no focal length.
-            held = [k for k in free if k != "height"]
-            why = (
-                f"the feet cover {coverage / 1000:.2f} m of ground (under "
-                f"{MIN_GROUND_MM / 1000:.1f} m)"
-            )
     fixed = dict(fixed, **dict.fromkeys(held, True))
     focal_starts = (
         [assumed["focal"]]
@@ -766,7 +766,7 @@ def _refine(
     sub = slice(None, None, stride)
     common = (size, fps / stride, params, assumed, fixed, heights, symmetric, steps, weights)
     # The checks' lift serves the solve where the camera set-up stayed as it was checked.
-    prepared = {f0: (lift, plane)} if free and not held and stride == 1 else None
+    prepared = {f0: (lift, plane)} if not held and stride == 1 else None
     # Feet still in the image are contacts too, on a floor whose tilt is known (given or
     # estimated): pulled onto an assumed floor they bent the people.
     contacts_2d = not no_floor and not {"pitch", "roll"} & set(held)
@@ -826,7 +826,9 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False):
 
     lift = _lift(params, x2d, valid, make_camera(size, f0, 0.0, 0.0, ASSUMED_HEIGHT_MM))
     plane = floor_of(lift)
-    for _ in range(RELIFT if plane is not None else 0):
+    for k in range(RELIFT if plane is not None else 0):
+        if k and all(fixed[v] for v in ("pitch", "roll", "height")):
+            break  # a given floor: the first lift under it is the last
         cam = make_camera(size, f0, math.degrees(plane[0]), math.degrees(plane[1]), plane[2])
         lift = _lift(params, x2d, valid, cam)
         plane = floor_of(lift) or plane
