@@ -338,3 +338,24 @@ def test_a_given_camera_over_no_flat_floor_drops_the_floor_terms(clip):
     climb = float(np.mean(metrics.pa_mpjpe(res.pose_world[:, 0], poses)))
     flat = float(np.mean(metrics.pa_mpjpe(clip["given"].pose_world[:, 0], clip["poses"])))
     assert climb <= 1.1 * flat, (climb, flat)
+
+
+def test_the_roll_prior_pulls_a_leaning_crowd_toward_a_level_camera(monkeypatch):
+    """People who lean sideways (spines 12 deg towards the camera's x axis) on a walk straight
+    away from a level camera: their feet leave the roll free, their spines alone would roll
+    the floor by ~12 deg; the prior (`SIGMA_ROLL_DEG`) keeps it nearer level."""
+    n = 40
+    lift = np.zeros((n, 17, 3))
+    z = np.linspace(3000.0, 8000.0, n)
+    lean = math.radians(12.0)
+    lift[:, skeleton.ROOT] = np.stack([np.zeros(n), np.full(n, 700.0), z], -1)
+    lift[:, skeleton.NECK] = lift[:, skeleton.ROOT] + 500.0 * np.array(
+        [math.sin(lean), -math.cos(lean), 0.0]
+    )
+    for foot in video_refine.FEET:  # both on the walk's line, on the floor 1.6 m below
+        lift[:, foot] = np.stack([np.zeros(n), np.full(n, 1510.0), z], -1)
+    _, roll, _ = video_refine.initial_floor([lift])
+    monkeypatch.setattr(video_refine, "SIGMA_ROLL_DEG", 90.0)  # no prior
+    _, roll_free, _ = video_refine.initial_floor([lift])
+    assert abs(math.degrees(roll_free)) > 10.0, math.degrees(roll_free)
+    assert abs(roll) < 0.6 * abs(roll_free), (math.degrees(roll), math.degrees(roll_free))

@@ -109,6 +109,10 @@ SIGMA_ACC_MM_S2 = 2000.0  # joint acceleration (5 mm/frame^2 at 20 fps), Charbon
 SIGMA_FLOOR_MM = 20.0  # contact foot height
 SIGMA_SLIDE_MM_S = 100.0  # contact foot horizontal speed (5 mm/frame at 20 fps)
 SIGMA_UP_DEG = 10.0  # the pelvis-neck line's lean from the vertical (gravity: people stand)
+# The camera's roll: a phone held to film is level within a few degrees (a stronger roll shows
+# as a crooked horizon). A prior, for the clips whose people lean (bending, sport): their floor
+# alone rolled it by 13 deg on one benchmark clip.
+SIGMA_ROLL_DEG = 5.0
 WEIGHTS = {
     "2d": 1.0,
     "lift": 1.0,
@@ -466,8 +470,9 @@ def initial_floor(lifts: list, pitch=None, roll=None, height=None):
     over `SIGMA_FLOOR_MM^2` (the feet lie on the floor: it fixes the tilt along the ground
     they cover, and a straight walk covers a line) and s the mean pelvis-to-neck direction
     (people stand upright: it fixes the tilt across that line), lam = 1 / sin^2(SIGMA_UP_DEG
-    / 2). The height is the 60th percentile of the lower ankle's distance below the camera
-    plus `ANKLE_MM` (at most one foot is in the air at a time when walking). Given values
+    / 2); with the roll free, plus (n_x / sin SIGMA_ROLL_DEG)^2 (`SIGMA_ROLL_DEG`). The
+    height is the 60th percentile of the lower ankle's distance below the camera plus
+    `ANKLE_MM` (at most one foot is in the air at a time when walking). Given values
     (radians, mm) are kept.
     """
     lifts = [np.asarray(lp, np.float64) for lp in lifts if len(lp)]
@@ -488,6 +493,8 @@ def initial_floor(lifts: list, pitch=None, roll=None, height=None):
         C = np.cov((pts - pts.mean(0)).T) / SIGMA_FLOOR_MM**2 if len(pts) > 2 else 0.0
         lam = 1.0 / math.sin(math.radians(SIGMA_UP_DEG / 2.0)) ** 2
         M = C + lam * (np.eye(3) - np.outer(s, s))
+        if roll is None:  # up's component along the camera's x axis is sin(roll) cos(pitch)
+            M[0, 0] += 1.0 / math.sin(math.radians(SIGMA_ROLL_DEG)) ** 2
         up = np.linalg.eigh(M)[1][:, 0]
         up = up if up @ s > 0 else -up
         if up @ s < math.cos(math.radians(MAX_FLOOR_TILT_DEG)):
