@@ -359,3 +359,29 @@ def test_the_roll_prior_pulls_a_leaning_crowd_toward_a_level_camera(monkeypatch)
     _, roll_free, _ = video_refine.initial_floor([lift])
     assert abs(math.degrees(roll_free)) > 10.0, math.degrees(roll_free)
     assert abs(roll) < 0.6 * abs(roll_free), (math.degrees(roll), math.degrees(roll_free))
+
+
+def test_a_given_height_over_an_assumed_tilt_is_refined_without_floor_terms(clip):
+    """Someone bending in place (feet still, no ground covered: the tilt is assumed level) seen
+    by the 6 deg pitched camera with only its height given: the level floor at that height
+    lies ~0.45 m off the feet, which found no contacts and refused the clip as a moving
+    camera; without the floor terms it is refined, the feet held still."""
+    stand = clip["poses"][0].copy()
+    T = len(clip["poses"])
+    a = np.radians(20.0) * np.sin(np.linspace(0.0, 2.0 * np.pi, T))
+    upper = np.arange(skeleton.SPINE, skeleton.NUM_JOINTS)
+    rel = stand[upper] - stand[skeleton.ROOT]
+    c, s = np.cos(a)[:, None], np.sin(a)[:, None]
+    poses = np.repeat(stand[None], T, 0)
+    poses[:, upper, 1] = stand[skeleton.ROOT, 1] + c * rel[:, 1] - s * rel[:, 2]
+    poses[:, upper, 2] = stand[skeleton.ROOT, 2] + s * rel[:, 1] + c * rel[:, 2]
+    x2d = np.asarray(camera.project(poses, _camera(clip["poses"])), np.float32)
+    x2d = x2d + np.random.default_rng(1).normal(0.0, 2.0, x2d.shape).astype(np.float32)
+    res = epoch_jax.refine_video(
+        x2d[:, None], clip["conf"][:, None], SIZE, fps=FPS, camera_height_mm=TRUE["height"]
+    )
+    assert not any("feet stand still" in w for w in res.warnings), res.warnings
+    assert any("no floor terms" in w for w in res.warnings), res.warnings
+    assert res.refined[0] and res.camera_from["height"] == "given"
+    feet = res.pose_world[:, 0, list(video_refine.FEET)]
+    assert np.linalg.norm(np.diff(feet, axis=0), axis=-1).mean() < 5.0

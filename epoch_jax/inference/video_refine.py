@@ -763,6 +763,13 @@ def _refine(
         why = (
             f"the feet cover {coverage / 1000:.2f} m of ground (under {MIN_GROUND_MM / 1000:.1f} m)"
         )
+        if fixed["height"] and {"pitch", "roll"} & set(held):
+            # A given height under an assumed tilt puts the floor where the feet are not (3 deg
+            # of pitch is 260 mm at 5 m): no contacts, and the clip was refused as a moving
+            # camera. An estimated height follows the feet; a given one cannot.
+            no_floor = True
+            weights = dict(WEIGHTS, **(weights or {}), floor=0.0)
+            why += "; under the given camera height no floor terms: still feet held in place"
     fixed = dict(fixed, **dict.fromkeys(held, True))
     focal_starts = (
         [assumed["focal"]]
