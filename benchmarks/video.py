@@ -22,7 +22,9 @@ noise of 0.6% of the person's height in the image, 2% of the keypoints given low
 (filled), then `in_the_wild.convert_coco17` as `lift_video` does.
 
 Methods: `per_frame` (LiftNet under the assumed camera, `lift_video` without `--refine`),
-`refined` (`refine_video`, camera unknown), `refined_height` (the true stature given).
+`refined` (`refine_video`, camera unknown), `refined_height` (the true stature given); with
+`--true_camera` also `per_frame_true_camera` (LiftNet given the true camera) and
+`refined_true_camera` (`refine_video` with the true field of view, pitch, roll and height).
 Metrics per clip, then the mean over clips (medians for the camera errors):
 - pa_mpjpe (mm, per frame);
 - world_vs (mm): root-relative, one rotation about the vertical and one scale per clip (the
@@ -188,7 +190,7 @@ def camera_errors(values: dict, truth: dict) -> dict:
     }
 
 
-def run_clip(params, name, poses, k, seed, pan_deg=0.0) -> list[dict]:
+def run_clip(params, name, poses, k, seed, pan_deg=0.0, true_camera=False) -> list[dict]:
     rng = np.random.default_rng([seed, k])
     cam, size, truth = random_camera(rng, poses, k, pan_deg)
     h36m = detector_2d(rng, poses, cam)
@@ -216,7 +218,26 @@ def run_clip(params, name, poses, k, seed, pan_deg=0.0) -> list[dict]:
             )[None]
         )[0]
     )
-    for method, extra in (("refined", {}), ("refined_height", {"person_height_mm": stature})):
+    methods = [("refined", {}), ("refined_height", {"person_height_mm": stature})]
+    if true_camera:
+        # The true camera handed over: the per-frame lift, and the refinement with it given
+        # (`refine_video`'s fov_deg is across the image's width).
+        rows.append(
+            {
+                "clip": name,
+                "method": "per_frame_true_camera",
+                "frames": len(poses),
+                **score(lifter.lift_batches(params, h36m.x2d, cam, 128), poses),
+            }
+        )
+        given = {
+            "fov_deg": camera.fov_from_focal(W, truth["focal"]),
+            "pitch_deg": truth["pitch"],
+            "roll_deg": truth["roll"],
+            "camera_height_mm": truth["height"],
+        }
+        methods.append(("refined_true_camera", given))
+    for method, extra in methods:
         t0 = time.perf_counter()
         res = video_refine.refine_video(
             h36m.x2d[:, None],
@@ -312,6 +333,11 @@ def main(argv=None) -> dict:
         default=None,
         help="a LiftNet run's workdir (the bundle's held-out twin); default: the bundle",
     )
+    ap.add_argument(
+        "--true_camera",
+        action="store_true",
+        help="also per_frame_true_camera and refined_true_camera (the true camera given)",
+    )
     args = ap.parse_args(argv)
     if args.data is None:
         # A fresh clone has no ../shared: the committed excerpt's walks (no unseen motion).
@@ -326,7 +352,9 @@ def main(argv=None) -> dict:
     params = lifter.load_liftnet(args.liftnet)[0]
     rows = []
     for k, (name, poses) in enumerate(clips(args.data, args.clips, args.frames)):
-        for row in run_clip(params, name, poses.astype(np.float32), k, args.seed):
+        for row in run_clip(
+            params, name, poses.astype(np.float32), k, args.seed, true_camera=args.true_camera
+        ):
             print(json.dumps(row), flush=True)
             rows.append(row)
     summary = summarise(rows)
