@@ -138,6 +138,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # world frame); "paper": the raw [R|t], f, c, s of the paper (models/liftnet.py).
     config.model.camera_input = "invariant"
     config.model.max_depth_offset = liftnet.DEFAULT_MAX_DEPTH_OFFSET  # 0: unbounded offsets
+    # The detection's per-joint confidences as an input (models/liftnet.py): trained with the
+    # confidences of `data.noise_2d` (keypoints.simulated_confidence; 1 where it is off), so
+    # it needs that noise on to learn anything from them.
+    config.model.confidence_input = False
     # "bone": a first lift's size from the population bone length; "free": the paper's root
     # depth from the network (models/liftnet.py, "Scale").
     config.model.scale = "bone"

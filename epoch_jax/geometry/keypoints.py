@@ -109,7 +109,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from epoch_jax.geometry import camera, skeleton
+from epoch_jax.geometry import camera, normalization, skeleton
 
 # ----------------------------------------------------------------------------- joint tables
 # COCO-17 person keypoints, in the order of the COCO annotation files'
@@ -216,6 +216,48 @@ def detector_noise_profile() -> np.ndarray:
     sigma["hip_shoulder"] = float(np.hypot(sigma["hip"], sigma["shoulder"]) / np.sqrt(2.0))
     profile = np.array([sigma[part] / np.sqrt(n) for part, n in _H36M_NOISE_SOURCE])
     return (profile / profile.mean()).astype(np.float32)
+
+
+# `simulated_confidence`: a calibrated keypoint detector's score says how well it placed the
+# keypoint, and COCO scores a placement by its object keypoint similarity, exp(-d^2 / (2 s^2
+# k^2)) (cocodataset.org/#keypoints-eval: s^2 the person's area, k per keypoint, from 0.052
+# for the nose to 0.214 for the hips). The same form here, with the scale in units of the
+# pose's 2D size (`normalization.pose_scale`, ~110 px for a person ~400 px tall, whose s is
+# ~200-250 px): 0.1 of it (~11 px) is COCO's scale for its most precisely placed keypoints
+# (0.052 s), our choice, so that the score tells 2 px of error from 10 px and an outlier
+# (tens of pixels off) scores near 0.
+CONFIDENCE_SCALE = 0.1
+# The score's own error (our choice): it sees the displacement times exp(N(0, 0.5^2)), a
+# factor of ~1.6 either way at one standard deviation, so it is informative, not an oracle.
+CONFIDENCE_JITTER = 0.5
+
+
+def simulated_confidence(
+    key: jax.Array,
+    seen: jax.Array,
+    true: jax.Array,
+    scale: float = CONFIDENCE_SCALE,
+    jitter: float = CONFIDENCE_JITTER,
+) -> jax.Array:
+    """The per-joint confidence a detector could give the 2D `seen` of a pose at `true`.
+
+    `c = exp(-(d e^(jitter z))^2 / (2 scale^2))`, d = |seen - true| / pose_scale(true) the
+    joint's displacement in units of the pose's 2D size, z ~ N(0, 1) per joint (the constants'
+    comment): 1 for a joint where it is, ~0.6 for one a tenth of the pose's size off, ~0 for
+    an outlier or a joint on the other limb. Training draws it with the 2D noise it describes
+    (`training.liftnet_task.augment_2d`); `benchmarks/bodies.py` with its noise rows.
+
+    Args:
+      key: PRNG key (z); seen, true: (..., J, 2) px.
+    Returns:
+      (..., J) float32 in [0, 1].
+    """
+    seen = jnp.asarray(seen, jnp.float32)
+    true = jnp.asarray(true, jnp.float32)
+    size = jax.lax.stop_gradient(normalization.pose_scale(true))[..., None]
+    d = jnp.linalg.norm(seen - true, axis=-1) / (size + 1e-6)
+    d = d * jnp.exp(jitter * jax.random.normal(key, d.shape))
+    return jax.lax.stop_gradient(jnp.exp(-0.5 * jnp.square(d / scale)))
 
 
 def coco_like_h36m_2d_missing(y3d_world, cam: camera.Camera, missing) -> jax.Array:

@@ -43,8 +43,19 @@ def liftnet_params(params: Any, model_config: dict) -> LoadedNetwork:
     return LoadedNetwork(liftnet.LiftNet(**model_config, dtype=jnp.float32), {"params": params})
 
 
-def lift(x2d: jax.Array, cam: Camera, params: LiftNetParams | None = None) -> jax.Array:
+def lift(
+    x2d: jax.Array,
+    cam: Camera,
+    params: LiftNetParams | None = None,
+    *,
+    conf: jax.Array | None = None,
+) -> jax.Array:
     """LiftNet inference: (..., J, 2) pixels + `Camera` -> (..., J, 3) world mm.
+
+    `conf` (..., J): the detector's per-joint confidences in [0, 1], for a network trained
+    with them (`config.model.confidence_input`, docs/liftnet.md); None: 1 for every joint. A
+    network without that input (the bundled one) ignores `conf`, so callers can pass a
+    detector's scores whatever the network.
 
     The camera broadcasts against the pose's leading dimensions. The result projects back
     onto `x2d` exactly (the lift only chooses depths); its size follows the run's population
@@ -64,15 +75,31 @@ def lift(x2d: jax.Array, cam: Camera, params: LiftNetParams | None = None) -> ja
             f"params: expected the LiftNetParams of `load_liftnet`, got {type(params).__name__}"
         )
     _check_values(x2d, cam)
-    return _lift_jit(x2d, cam, params)
+    conf = _used_conf(params, conf, x2d)
+    return _lift_jit(x2d, cam, params, conf)
 
 
 @jax.jit
-def _lift_jit(x2d, cam, params: LiftNetParams) -> jax.Array:
+def _lift_jit(x2d, cam, params: LiftNetParams, conf=None) -> jax.Array:
     # One compiled program instead of ~200 eagerly dispatched (and each compiled) ops: the
     # first call in a fresh process costs one compilation. Under an outer jit, vmap or grad it
     # is traced into the caller's program as usual.
-    return liftnet.lift(params.module, params.variables, x2d, cam)
+    return liftnet.lift(params.module, params.variables, x2d, cam, conf=conf)
+
+
+def _used_conf(params: LiftNetParams, conf, x2d):
+    """`conf` as the network reads it: None for a network without the confidence input (so
+    its compiled lift is the same with or without), else checked: (..., J) finite values."""
+    if conf is None or not params.module.confidence_input:
+        return None
+    shape = np.shape(x2d)[:-1]
+    if np.shape(conf)[-1:] != shape[-1:] or len(np.shape(conf)) > len(shape):
+        raise ValueError(
+            f"conf: expected shape {tuple(shape)} (one per joint), got {np.shape(conf)}"
+        )
+    if not isinstance(conf, jax.core.Tracer) and not np.isfinite(np.asarray(conf)).all():
+        raise ValueError("conf: expected finite per-joint confidences")
+    return conf
 
 
 def lift_batches(
@@ -82,6 +109,7 @@ def lift_batches(
     batch_size: int,
     *,
     on_batch: Callable[[int], None] | None = None,
+    conf=None,
 ) -> np.ndarray:
     """LiftNet over a dataset: (N, J, 2) px + `Camera` (unbatched or (N,)) -> (N, J, 3) world
     mm (numpy), in padded batches of `batch_size` (`padded_batches.map_batches`: one
@@ -89,6 +117,7 @@ def lift_batches(
 
     The one batched lift of the readers and the training task (`in_the_wild.lift_batched`,
     `liftnet_task.LiftNetTask.predict_dataset`); values are checked once, as by `lift`.
+    `conf`: (N, J) per-joint confidences or None, as `lift`'s.
     """
     if not (isinstance(params, LoadedNetwork) and isinstance(params.module, liftnet.LiftNet)):
         raise TypeError(
@@ -101,9 +130,13 @@ def lift_batches(
         return np.zeros((0, *x2d.shape[1:-1], 3), np.float32)
     cam = cam.broadcast_to((n,))
     cam = Camera(*(np.asarray(a, np.float32) for a in (cam.f, cam.c, cam.R, cam.t, cam.s)))
+    data = {"x2d": x2d, "cam": cam}
+    conf = _used_conf(params, conf, x2d)
+    if conf is not None:
+        data["conf"] = np.broadcast_to(np.asarray(conf, np.float32), x2d.shape[:-1])
     return padded_batches.map_batches(
-        lambda b: _lift_jit(b["x2d"], b["cam"], params),
-        {"x2d": x2d, "cam": cam},
+        lambda b: _lift_jit(b["x2d"], b["cam"], params, b.get("conf")),
+        data,
         batch_size,
         on_batch=on_batch,
     )

@@ -80,6 +80,11 @@ def supported(model: liftnet.LiftNet) -> None:
                 f"model.{field}: the ONNX export implements {field}={want!r} (the bundled "
                 f"LiftNet's), got {got!r}"
             )
+    if model.confidence_input:
+        raise ConfigError(
+            "model.confidence_input: the ONNX export has no confidence input; export a "
+            "LiftNet trained without it (the bundled one)"
+        )
     if model.scale not in liftnet.SCALES:
         raise ConfigError(f"model.scale: expected one of {liftnet.SCALES}, got {model.scale!r}")
 

@@ -13,6 +13,11 @@ by construction and the network only decides depths.
   length `bone_length_mm`; the cycle's second lift takes the first lift's root depth.
   `scale="free"` is the paper's formulation (slot 0 of the head is the root depth).
 
+Per-joint confidence (`confidence_input`, off by default): the (..., J) confidences of the
+detection, in [0, 1], appended to the input vector (J more values), so that the network can
+tell which joints to trust. A missing confidence (`conf=None`) is 1 for every joint; a network
+without the input ignores any `conf` it is given (the bundled one has none).
+
 Why each choice (the units of the inputs, the viewing frame, the depth bound, the bone-length
 scale against a free root depth): docs/liftnet.md.
 """
@@ -62,12 +67,16 @@ NUM_INVARIANT_EXTRA = 1  # "invariant" input: log(sigma) beside the 2J shape (+ 
 CAMERA_INPUTS = ("invariant", "paper")
 
 
-def num_features(camera_input: str, num_joints: int = skeleton.NUM_JOINTS) -> int:
-    """Width of LiftNet's input vector for a camera input (`CAMERA_INPUTS`)."""
+def num_features(
+    camera_input: str, num_joints: int = skeleton.NUM_JOINTS, confidence_input: bool = False
+) -> int:
+    """Width of LiftNet's input vector for a camera input (`CAMERA_INPUTS`), with the J
+    per-joint confidences when `confidence_input` (module docstring)."""
+    extra = num_joints if confidence_input else 0
     if camera_input == "paper":
-        return 2 * num_joints + NUM_CAMERA_FEATURES
+        return 2 * num_joints + NUM_CAMERA_FEATURES + extra
     if camera_input == "invariant":
-        return 2 * num_joints + NUM_INVARIANT_EXTRA
+        return 2 * num_joints + NUM_INVARIANT_EXTRA + extra
     raise ValueError(f"camera_input: expected one of {CAMERA_INPUTS}, got {camera_input!r}")
 
 
@@ -250,6 +259,8 @@ class LiftNet(nn.Module):
       max_depth_offset: the bound B of the depth offsets (module docstring; 0: free).
       scale: "bone" (default) or "free", the paper's network-given root depth (module
         docstring, "Scale").
+      confidence_input: the per-joint confidences are part of the input (module docstring,
+        "Per-joint confidence"); False: the network has no such input and ignores `conf`.
     """
 
     dim_l: int = 1024
@@ -263,6 +274,7 @@ class LiftNet(nn.Module):
     camera_input: str = "invariant"
     max_depth_offset: float = DEFAULT_MAX_DEPTH_OFFSET
     scale: str = "bone"
+    confidence_input: bool = False
 
     def setup(self):
         if self.camera_model not in ("full", "weak"):
@@ -304,6 +316,7 @@ class LiftNet(nn.Module):
         cam: Camera,
         root_depth: jax.Array | None = None,
         seen_x2d: jax.Array | None = None,
+        conf: jax.Array | None = None,
     ):
         """Per-joint depths.
 
@@ -313,6 +326,8 @@ class LiftNet(nn.Module):
           root_depth: (...) mm or None (see `depths_from_outputs`).
           seen_x2d: (..., J, 2) pixels the network sees instead of `x2d` (a noisy copy, for the
             2D-noise augmentation); the depths still apply to the rays of `x2d`. None: `x2d`.
+          conf: (..., J) the confidences of the 2D the network sees (`seen_x2d`, else `x2d`),
+            read with `confidence_input` only; None: 1 for every joint.
         Returns:
           (..., J) float32 camera-frame depths in mm; `back_project(x2d, w, cam)` is the pose.
         """
@@ -323,6 +338,8 @@ class LiftNet(nn.Module):
         if seen_x2d is not None:
             seen = jnp.broadcast_to(jnp.asarray(seen_x2d, jnp.float32), x2d.shape)
             feats = lift_inputs(seen, cam, self.camera_input)[0]
+        if self.confidence_input:
+            feats = jnp.concatenate([feats, _confidences(conf, x2d.shape[:-1])], axis=-1)
         return depths_from_outputs(
             self.outputs(feats),
             x2d,
@@ -338,26 +355,51 @@ class LiftNet(nn.Module):
         )
 
 
-def depth_fn(model: LiftNet, params):
+def _confidences(conf: jax.Array | None, shape: tuple[int, ...]) -> jax.Array:
+    """(..., J) float32 confidences broadcast to `shape`; None: 1 for every joint."""
+    if conf is None:
+        return jnp.ones(shape, jnp.float32)
+    conf = jnp.asarray(conf, jnp.float32)
+    if conf.shape[-1:] != shape[-1:]:
+        raise ValueError(f"conf: expected shape (..., {shape[-1]}), got {tuple(conf.shape)}")
+    return jnp.broadcast_to(conf, shape)
+
+
+def depth_fn(model: LiftNet, params, seen_conf: jax.Array | None = None):
     """The `(x2d, cam, root_depth, seen_x2d) -> depth` callable that `cycle.run_cycle` takes
-    (`seen_x2d`: what the network sees instead of `x2d`, or None; `LiftNet.__call__`)."""
+    (`seen_x2d`: what the network sees instead of `x2d`, or None; `LiftNet.__call__`).
+
+    `seen_conf` (..., J): the confidences of `seen_x2d`, the detector-like 2D of the first
+    lift, given with it. A lift without `seen_x2d` gets none (1 for every joint): in the cycle
+    that is the second lift, whose input is the projection of a rotated lift, which no
+    detector saw and whose joints are all where the lift put them; and a first lift of clean
+    2D (the noise off), which is exact."""
 
     def fn(x2d, cam, root_depth=None, seen_x2d=None):
-        return model.apply(params, x2d, cam, root_depth, seen_x2d)
+        conf = seen_conf if seen_x2d is not None else None
+        return model.apply(params, x2d, cam, root_depth, seen_x2d, conf)
 
     return fn
 
 
 def lift(
-    model: LiftNet, params, x2d: jax.Array, cam: Camera, root_depth: jax.Array | None = None
+    model: LiftNet,
+    params,
+    x2d: jax.Array,
+    cam: Camera,
+    root_depth: jax.Array | None = None,
+    conf: jax.Array | None = None,
 ) -> jax.Array:
-    """(..., J, 2) px + Camera -> (..., J, 3) world mm: the back-projection at LiftNet's depths."""
+    """(..., J, 2) px + Camera -> (..., J, 3) world mm: the back-projection at LiftNet's depths.
+
+    `conf` (..., J): the detection's per-joint confidences (`LiftNet.confidence_input`; None:
+    1 for every joint; ignored by a network without the input)."""
     x2d = jnp.asarray(x2d, jnp.float32)
     _check_x2d(x2d, model.num_joints)
     camera.check_camera(cam, "x2d", x2d.shape[:-2])
     x2d, cam = _broadcast(x2d, cam)
     _, back_project = camera.projection_fns(model.camera_model)
-    return back_project(x2d, model.apply(params, x2d, cam, root_depth), cam)
+    return back_project(x2d, model.apply(params, x2d, cam, root_depth, None, conf), cam)
 
 
 def init(model: LiftNet, key: jax.Array, batch: int = 1):
@@ -377,13 +419,14 @@ MODEL_ARGS = tuple(
 )
 # Fields that runs (and the bundle) written before they existed lack, with the value those
 # runs were trained with: runs before the invariant camera input fed the raw [R|t] with
-# unbounded depth offsets, all scaled their first lift by the bone length, and all had 17
-# joints.
+# unbounded depth offsets, all scaled their first lift by the bone length, all had 17
+# joints and none had the confidence input.
 _LEGACY_ARGS = {
     "camera_input": "paper",
     "max_depth_offset": 0.0,
     "scale": "bone",
     "num_joints": skeleton.NUM_JOINTS,
+    "confidence_input": False,
 }
 # Options that older configs kept in `model` but that belong to the cycle
 # (`config.cycle.second_lift_root`, `cycle.run_cycle`): not the network's.

@@ -229,7 +229,8 @@ def make_model(config: ml_collections.ConfigDict, dtype=None) -> liftnet.LiftNet
 def loss(model: liftnet.LiftNet, settings: Settings, params, extra: dict, batch: dict, angle):
     """(total, (terms, cycle outputs)) of one batch (the step's objective)."""
     s = settings
-    lift_fn = liftnet.depth_fn(model, {"params": params})
+    # The confidences go with the noisy 2D of the first lift (`liftnet.depth_fn`).
+    lift_fn = liftnet.depth_fn(model, {"params": params}, batch.get("seen_conf"))
     out = cycle.run_cycle(
         lift_fn,
         batch["x2d"],
@@ -266,6 +267,9 @@ def train_step(
             jax.random.fold_in(key, 1), batch["x2d"], settings.noise_2d, settings.joint_noise
         )
         batch = {**batch, "seen_x2d": seen}
+        if model.confidence_input:  # what a detector would say of each noisy joint
+            conf = keypoints.simulated_confidence(jax.random.fold_in(key, 2), seen, batch["x2d"])
+            batch["seen_conf"] = conf
     angle = cycle.sample_angles(key, batch["x2d"].shape[:1], settings.angle_range_deg)
     grad_fn = jax.value_and_grad(functools.partial(loss, model, settings), has_aux=True)
     (total, (terms, out)), grads = grad_fn(state.params, state.extra, batch, angle)
