@@ -38,6 +38,12 @@ rays, what a lift that back-projects the 2D it is given cannot beat): `noise5`, 
 (isotropic N(0, sigma^2) px), `detector5` (per-joint std of
 `keypoints.detector_noise_profile`, mean 5 px: wrists and ankles noisiest).
 
+Confidences (`--noise-confidence`, for networks trained with `config.model.confidence_input`):
+each noise row also carries per-joint confidences drawn by the training's model of them
+(`keypoints.simulated_confidence` of each joint's displacement, fixed seed), and a row
+`<noise>_conf1` beside it has the same 2D with confidence 1 everywhere (what the network does
+when no confidence is known). A network without the input ignores them (both rows equal).
+
 Ratios: each row's PA-MPJPE over the same model's `own` row through the same cameras (the
 noise and unseen rows: over `own` `rig`). Targets (issue 24): every body type within 1.05x;
 `noise5` within 1.25x. Prints one JSON line per (model, row), a markdown table, and writes
@@ -53,6 +59,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/lifters.py
@@ -78,6 +85,7 @@ BODIES = (
 )  # fmt: skip
 CAMERA_SETS = ("rig", "any")
 NOISE_ROWS = {"noise5": (5.0, False), "noise10": (10.0, False), "detector5": (5.0, True)}
+CONF1_SUFFIX = "_conf1"  # a noise row with confidence 1 everywhere (`--noise-confidence`)
 UNSEEN_MOTION = ("cmu_01_08_iclone", "cmu_02_06_iclone", "cmu_02_10_iclone")
 TARGET_BODY = 1.05
 TARGET_NOISE5 = 1.25
@@ -152,9 +160,13 @@ def _noisy(rig: dict, sigma: float, detector: bool, rng: np.random.Generator) ->
     return row
 
 
-def build_rows(poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0) -> dict[str, dict]:
+def build_rows(
+    poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0, noise_confidence: bool = False
+) -> dict[str, dict]:
     """{row name: lifting data (x2d, y3d, cam, ...)}: `<body>_<cameras>`, the noise rows
-    and, given `unseen` poses, `unseen_<cameras>`. Deterministic given `seed`."""
+    and, given `unseen` poses, `unseen_<cameras>`. Deterministic given `seed`. With
+    `noise_confidence` the noise rows have a "conf" (N, 17) and `<noise>_conf1` rows follow
+    them (module docstring, "Confidences")."""
     rows = {}
     for body, lengths in body_types(poses).items():
         shaped = bodies.reground(bodies.retarget(poses, lengths), poses)
@@ -164,6 +176,14 @@ def build_rows(poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0) -> d
     for name, (sigma, detector) in NOISE_ROWS.items():
         rows[name] = _noisy(rows["own_rig"], sigma, detector, rng)
         rows[name]["floor_pa_mpjpe"] = lifters.noisy_ray_floor(rows[name])
+    if noise_confidence:
+        for i, name in enumerate(NOISE_ROWS):
+            row = rows.pop(name)  # re-inserted, so that each `_conf1` row follows its own
+            key = jax.random.fold_in(jax.random.key(seed), 9 + i)
+            conf = keypoints.simulated_confidence(key, row["x2d"], rows["own_rig"]["x2d"])
+            rows[name] = {**row, "conf": np.asarray(conf, np.float32)}
+            plain = {k: v for k, v in row.items() if k != "floor_pa_mpjpe"}
+            rows[f"{name}{CONF1_SUFFIX}"] = plain | {"conf": np.ones_like(rows[name]["conf"])}
     if unseen is not None:
         for which in CAMERA_SETS:
             rows[f"unseen_{which}"] = _through(unseen, which, seed)
@@ -172,7 +192,7 @@ def build_rows(poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0) -> d
 
 def reference_row(name: str) -> str:
     """The row a row's ratio is taken against (module docstring)."""
-    if name in NOISE_ROWS or name.startswith("unseen_"):
+    if name.removesuffix(CONF1_SUFFIX) in NOISE_ROWS or name.startswith("unseen_"):
         return "own_rig"
     return f"own_{name.rsplit('_', 1)[1]}"
 
@@ -235,6 +255,11 @@ def main(argv=None) -> dict:
     lifters.model_arguments(ap, "bodies.json and bodies.png")
     ap.add_argument("--unseen-split", default="", help="a split of motion held out of training")
     ap.add_argument("--make-holdout", default="", help="write the unseen-motion npz and exit")
+    ap.add_argument(
+        "--noise-confidence",
+        action="store_true",
+        help="the noise rows with simulated per-joint confidences, and <noise>_conf1 rows",
+    )
     args = ap.parse_args(argv)
     if args.make_holdout:
         frames = write_motion_holdout(args.data, args.make_holdout)
@@ -247,11 +272,12 @@ def main(argv=None) -> dict:
     unseen = None
     if args.unseen_split:
         unseen, _ = lifters.load_poses(args.data, args.unseen_split, args.max_poses)
-    rows = build_rows(poses, unseen, args.seed)
+    rows = build_rows(poses, unseen, args.seed, args.noise_confidence)
     results = {
         "data": str(args.data),
         "split": args.split,
         "unseen_split": args.unseen_split,
+        "noise_confidence": bool(args.noise_confidence),
         "num_poses": int(poses.shape[0]),
         "rows": {
             n: {"pairs": int(r["x2d"].shape[0])}

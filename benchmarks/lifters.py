@@ -44,11 +44,12 @@ def noisy_ray_floor(row: dict) -> float:
 
 def score_row(params, row: dict, batch: int) -> dict[str, float]:
     """Mean metrics (mm) of one model on one row ({"x2d": (N, 17, 2), "cam": (N,) Camera,
-    "y3d": (N, 17, 3)})."""
+    "y3d": (N, 17, 3)}, optionally "conf": (N, 17) per-joint confidences)."""
     n = int(row["x2d"].shape[0])
     if n == 0:
         return {k: float("nan") for k in METRICS}
-    pred = lifter.lift_batches(params, row["x2d"], row["cam"], min(batch, n))
+    conf = row.get("conf")
+    pred = lifter.lift_batches(params, row["x2d"], row["cam"], min(batch, n), conf=conf)
     per = evaluation.pose_metrics(pred, row["y3d"])
     return {k: float(np.mean(np.asarray(per[k], np.float64))) for k in METRICS}
 

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 from epoch_jax.data import mocap, pipeline, render, synthetic
+from epoch_jax.inference import lifter
+from epoch_jax.models import liftnet
 from epoch_jax.runtime import run_files
 from epoch_jax.training.liftnet_task import LiftNetTask
 
@@ -198,3 +200,30 @@ def test_bodies_motion_holdout_moves_the_named_sequences_out_of_their_split(npz,
     assert mocap.load_npz(dst, None).split.tolist() == ["unseen", "unseen", "train"]
     with pytest.raises(ValueError, match="no sequence"):
         bodies.write_motion_holdout(str(npz), str(dst), names=("zz",))
+
+
+def test_bodies_noise_confidence_rows(npz, run):
+    """`--noise-confidence`: each noise row carries the noise model's confidences of its 2D
+    and a `_conf1` row with confidence 1 follows it; a network without the confidence input
+    scores both alike, one with it does not."""
+    bodies = _load(REPO / "benchmarks" / "bodies.py", "bench_bodies_conf")
+    poses, _ = bodies.lifters.load_poses(str(npz), "val", 6)
+    rows = bodies.build_rows(poses, None, noise_confidence=True)
+    noise = [m for n in bodies.NOISE_ROWS for m in (n, n + bodies.CONF1_SUFFIX)]
+    assert list(rows)[-len(noise) :] == noise and len(rows) == 2 * len(bodies.BODIES) + len(noise)
+    for name in bodies.NOISE_ROWS:
+        conf, ones = rows[name]["conf"], rows[f"{name}_conf1"]["conf"]
+        assert conf.shape == rows[name]["x2d"].shape[:-1] and 0.0 < conf.mean() < 1.0
+        np.testing.assert_array_equal(ones, 1.0)
+        np.testing.assert_array_equal(rows[f"{name}_conf1"]["x2d"], rows[name]["x2d"])
+        assert bodies.reference_row(f"{name}_conf1") == "own_rig"
+    # The larger noise, the lower the confidence.
+    assert rows["noise10"]["conf"].mean() < rows["noise5"]["conf"].mean()
+    plain, _ = lifter.load_liftnet(run)
+    score = lambda params, name: bodies.lifters.score_row(params, rows[name], 64)["pa_mpjpe"]
+    assert score(plain, "noise5") == score(plain, "noise5_conf1")
+    model = liftnet.LiftNet(dim_l=16, num_blocks=1, confidence_input=True)
+    variables = liftnet.init(model, jax.random.key(0))["params"]
+    with_conf = lifter.liftnet_params(variables, {"dim_l": 16, "num_blocks": 1,
+                                                  "confidence_input": True})  # fmt: skip
+    assert score(with_conf, "noise5") != score(with_conf, "noise5_conf1")

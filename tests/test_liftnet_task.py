@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from epoch_jax.data import mocap, pipeline, synthetic
-from epoch_jax.geometry import camera
+from epoch_jax.geometry import camera, keypoints
 from epoch_jax.inference import lifter
 from epoch_jax.objectives import losses
 from epoch_jax.runtime.errors import ConfigError
@@ -395,3 +395,42 @@ def test_init_from_a_run_starts_from_its_params(run):
     other.model.dim_l = config.model.dim_l
     with pytest.raises(ValueError, match="init_from"):
         task.init_state(other, jax.random.key(7), train)
+
+
+def test_a_step_with_the_confidence_input_trains_its_rows(run, monkeypatch):
+    """`model.confidence_input` with the 2D noise on: the step hands the loss the noise
+    model's confidences of its noisy 2D, and the loss reaches the embedding's rows of them
+    (the first lift sees them, `liftnet.depth_fn`)."""
+    _, _, _, _, data = run
+    config = get_config("tiny")
+    config.model.confidence_input = True
+    config.data.noise_2d.std = 0.08
+    config.data.noise_2d.outlier_prob = 0.05
+    config.data.noise_2d.outlier_std = 0.3
+    config.flow.quick_steps = 0
+    config.loss.w_nf = 0.0
+    state, train_step = liftnet_task.LiftNetTask().make_state(config, jax.random.key(0), None, None)
+    model, settings = train_step.args
+    assert model.confidence_input
+    batch = jax.tree.map(lambda a: a[:16], data)
+    seen_batches = []
+    loss = liftnet_task.loss
+
+    def spy(*args):
+        seen_batches.append(args[4])
+        return loss(*args)
+
+    monkeypatch.setattr(liftnet_task, "loss", spy)
+    jax.eval_shape(train_step, state, batch, jax.random.key(0))  # traced, not compiled
+    (traced,) = seen_batches
+    assert traced["seen_conf"].shape == (16, 17) and traced["seen_x2d"].shape == (16, 17, 2)
+    seen = liftnet_task.augment_2d(jax.random.key(1), batch["x2d"], settings.noise_2d)
+    conf = keypoints.simulated_confidence(jax.random.key(2), seen, batch["x2d"])
+    assert float(jnp.min(conf)) < 0.5
+    noisy = {**batch, "seen_x2d": seen, "seen_conf": conf}
+    angle = jnp.full(16, 0.5)
+    grad = jax.jit(jax.grad(lambda p: loss(model, settings, p, state.extra, noisy, angle)[0]))
+    grads = grad(state.params)
+    chex.assert_tree_all_finite(grads)
+    rows = grads["embed"]["kernel"][2 * 17 + 1 :]
+    assert rows.shape == (17, config.model.dim_l) and float(jnp.max(jnp.abs(rows))) > 0.0

@@ -66,6 +66,7 @@ def test_model_spec_migrates_old_runs():
              "negative_slope": 0.01, "bone_length_mm": 250, "scale_correction": 0}}  # fmt: skip
     spec = liftnet.model_spec(older)
     assert (spec["camera_input"], spec["max_depth_offset"], spec["scale"]) == ("paper", 0.0, "bone")
+    assert spec["confidence_input"] is False  # runs before the confidence input had none
     assert isinstance(spec["dim_l"], int) and isinstance(spec["bone_length_mm"], float)
 
 
