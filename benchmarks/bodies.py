@@ -177,10 +177,11 @@ def build_rows(
         rows[name] = _noisy(rows["own_rig"], sigma, detector, rng)
         rows[name]["floor_pa_mpjpe"] = lifters.noisy_ray_floor(rows[name])
     if noise_confidence:
+        confidence = jax.jit(keypoints.simulated_confidence)  # one program, not ~20 eager ops
         for i, name in enumerate(NOISE_ROWS):
             row = rows.pop(name)  # re-inserted, so that each `_conf1` row follows its own
             key = jax.random.fold_in(jax.random.key(seed), 9 + i)
-            conf = keypoints.simulated_confidence(key, row["x2d"], rows["own_rig"]["x2d"])
+            conf = confidence(key, row["x2d"], rows["own_rig"]["x2d"])
             rows[name] = {**row, "conf": np.asarray(conf, np.float32)}
             plain = {k: v for k, v in row.items() if k != "floor_pa_mpjpe"}
             rows[f"{name}{CONF1_SUFFIX}"] = plain | {"conf": np.ones_like(rows[name]["conf"])}

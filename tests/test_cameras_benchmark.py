@@ -207,7 +207,7 @@ def test_bodies_noise_confidence_rows(npz, run):
     and a `_conf1` row with confidence 1 follows it; a network without the confidence input
     scores both alike, one with it does not."""
     bodies = _load(REPO / "benchmarks" / "bodies.py", "bench_bodies_conf")
-    poses, _ = bodies.lifters.load_poses(str(npz), "val", 6)
+    poses, _ = bodies.lifters.load_poses(str(npz), "val")  # as the test above: its shapes
     rows = bodies.build_rows(poses, None, noise_confidence=True)
     noise = [m for n in bodies.NOISE_ROWS for m in (n, n + bodies.CONF1_SUFFIX)]
     assert list(rows)[-len(noise) :] == noise and len(rows) == 2 * len(bodies.BODIES) + len(noise)
