@@ -42,7 +42,9 @@ Confidences (`--noise-confidence`, for networks trained with `config.model.confi
 each noise row also carries per-joint confidences drawn by the training's model of them
 (`keypoints.simulated_confidence` of each joint's displacement, fixed seed), and a row
 `<noise>_conf1` beside it has the same 2D with confidence 1 everywhere (what the network does
-when no confidence is known). A network without the input ignores them (both rows equal).
+when no confidence is known), and one more noise row, `outliers5` (`OUTLIER_ROWS`:
+`detector5` with 5% of the joints far off), is added with its `_conf1`. A network without the
+input ignores the confidences (each row and its `_conf1` equal).
 
 Ratios: each row's PA-MPJPE over the same model's `own` row through the same cameras (the
 noise and unseen rows: over `own` `rig`). Targets (issue 24): every body type within 1.05x;
@@ -68,7 +70,7 @@ import lifters
 
 from epoch_jax.data import bodies, cameras, mocap, render, synthetic
 from epoch_jax.data.bodies import stature_mm  # (N, 16) -> (N,): the module docstring's stature
-from epoch_jax.geometry import keypoints
+from epoch_jax.geometry import keypoints, normalization
 
 _LIMB_BONES = (1, 2, 4, 5, 11, 12, 14, 15)
 BODY_GROUP_SCALES = {
@@ -86,6 +88,12 @@ BODIES = (
 CAMERA_SETS = ("rig", "any")
 NOISE_ROWS = {"noise5": (5.0, False), "noise10": (10.0, False), "detector5": (5.0, True)}
 CONF1_SUFFIX = "_conf1"  # a noise row with confidence 1 everywhere (`--noise-confidence`)
+# `--noise-confidence` only: `detector5`'s 2D with outliers added, each joint with probability
+# 0.05 moved by a further N(0, (0.3 s)^2) per axis, s the pose's 2D size
+# (`normalization.pose_scale`): the training noise's outliers (`release`'s
+# `noise_2d.outlier_std`) at 5x its rate, the kind of joint a confidence should flag.
+# {name: (sigma px, per-joint profile, rate, std in s)}; sigma and profile name the base row.
+OUTLIER_ROWS = {"outliers5": (5.0, True, 0.05, 0.3)}
 UNSEEN_MOTION = ("cmu_01_08_iclone", "cmu_02_06_iclone", "cmu_02_10_iclone")
 TARGET_BODY = 1.05
 TARGET_NOISE5 = 1.25
@@ -177,8 +185,17 @@ def build_rows(
         rows[name] = _noisy(rows["own_rig"], sigma, detector, rng)
         rows[name]["floor_pa_mpjpe"] = lifters.noisy_ray_floor(rows[name])
     if noise_confidence:
+        rng = np.random.default_rng([seed, 10])  # the other rows' draws stay as they were
+        for name, (sigma, detector, rate, out_std) in OUTLIER_ROWS.items():
+            base = next(n for n, v in NOISE_ROWS.items() if v == (sigma, detector))
+            row = {k: v for k, v in rows[base].items() if k != "floor_pa_mpjpe"}  # its 2D noise
+            size = np.asarray(normalization.pose_scale(rows["own_rig"]["x2d"]))[:, None, None]
+            picked = rng.random(row["x2d"].shape[:-1])[..., None] < rate
+            jump = out_std * size * rng.standard_normal(row["x2d"].shape)
+            row["x2d"] = (row["x2d"] + picked * jump).astype(np.float32)
+            rows[name] = row | {"floor_pa_mpjpe": lifters.noisy_ray_floor(row)}
         confidence = jax.jit(keypoints.simulated_confidence)  # one program, not ~20 eager ops
-        for i, name in enumerate(NOISE_ROWS):
+        for i, name in enumerate([*NOISE_ROWS, *OUTLIER_ROWS]):
             row = rows.pop(name)  # re-inserted, so that each `_conf1` row follows its own
             key = jax.random.fold_in(jax.random.key(seed), 9 + i)
             conf = confidence(key, row["x2d"], rows["own_rig"]["x2d"])
@@ -193,7 +210,8 @@ def build_rows(
 
 def reference_row(name: str) -> str:
     """The row a row's ratio is taken against (module docstring)."""
-    if name.removesuffix(CONF1_SUFFIX) in NOISE_ROWS or name.startswith("unseen_"):
+    noise = name.removesuffix(CONF1_SUFFIX)
+    if noise in NOISE_ROWS or noise in OUTLIER_ROWS or name.startswith("unseen_"):
         return "own_rig"
     return f"own_{name.rsplit('_', 1)[1]}"
 

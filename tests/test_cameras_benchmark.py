@@ -209,16 +209,20 @@ def test_bodies_noise_confidence_rows(npz, run):
     bodies = _load(REPO / "benchmarks" / "bodies.py", "bench_bodies_conf")
     poses, _ = bodies.lifters.load_poses(str(npz), "val")  # as the test above: its shapes
     rows = bodies.build_rows(poses, None, noise_confidence=True)
-    noise = [m for n in bodies.NOISE_ROWS for m in (n, n + bodies.CONF1_SUFFIX)]
+    names = [*bodies.NOISE_ROWS, *bodies.OUTLIER_ROWS]
+    noise = [m for n in names for m in (n, n + bodies.CONF1_SUFFIX)]
     assert list(rows)[-len(noise) :] == noise and len(rows) == 2 * len(bodies.BODIES) + len(noise)
-    for name in bodies.NOISE_ROWS:
+    for name in names:
         conf, ones = rows[name]["conf"], rows[f"{name}_conf1"]["conf"]
         assert conf.shape == rows[name]["x2d"].shape[:-1] and 0.0 < conf.mean() < 1.0
         np.testing.assert_array_equal(ones, 1.0)
         np.testing.assert_array_equal(rows[f"{name}_conf1"]["x2d"], rows[name]["x2d"])
         assert bodies.reference_row(f"{name}_conf1") == "own_rig"
-    # The larger noise, the lower the confidence.
+    # The larger noise, the lower the confidence; the outliers' the lowest.
     assert rows["noise10"]["conf"].mean() < rows["noise5"]["conf"].mean()
+    moved = np.any(rows["outliers5"]["x2d"] != rows["detector5"]["x2d"], axis=-1)
+    np.testing.assert_allclose(moved.mean(), 0.05, atol=0.02)  # detector5's 2D plus outliers
+    assert rows["outliers5"]["conf"][moved].mean() < 0.2 < rows["outliers5"]["conf"][~moved].mean()
     plain, _ = lifter.load_liftnet(run)
     score = lambda params, name: bodies.lifters.score_row(params, rows[name], 64)["pa_mpjpe"]
     assert score(plain, "noise5") == score(plain, "noise5_conf1")
