@@ -222,8 +222,8 @@ def detector_noise_profile() -> np.ndarray:
 # keypoint, and COCO scores a placement by its object keypoint similarity, exp(-d^2 / (2 s^2
 # k^2)) (cocodataset.org/#keypoints-eval: s^2 the person's area, k per keypoint, from 0.052
 # for the nose to 0.214 for the hips). The same form here, with the scale in units of the
-# pose's 2D size (`normalization.pose_scale`, ~110 px for a person ~400 px tall, whose s is
-# ~200-250 px): 0.1 of it (~11 px) is COCO's scale for its most precisely placed keypoints
+# pose's 2D size (`normalization.pose_scale`, ~100 px for a person ~400 px tall, whose s is
+# ~200-250 px): 0.1 of it (~10 px) is COCO's scale for its most precisely placed keypoints
 # (0.052 s), our choice, so that the score tells 2 px of error from 10 px and an outlier
 # (tens of pixels off) scores near 0.
 CONFIDENCE_SCALE = 0.1
