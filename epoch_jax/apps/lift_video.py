@@ -94,7 +94,6 @@ written paths under "outputs".
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
 import sys
 from pathlib import Path
@@ -434,35 +433,6 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
                 result[f"camera_{key}"] = np.float64(value)
     npz_path = out / f"{prefix}poses.npz"
     json_path, mp4_path = out / f"{prefix}poses.json", out / f"{prefix}skeleton.mp4"
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        # The skeleton video draws and encodes (OpenCV and ffmpeg, outside the GIL) while
-        # this thread writes the other files; `.result()` re-raises its error.
-        rendering = None if args.no_video else pool.submit(_render, mp4_path, result, ctx)
-        outputs = _write_files(args, ctx, name, prefix, result, h36m, npz_path, json_path)
-        if rendering is not None:
-            rendering.result()
-            outputs["mp4"] = str(mp4_path)
-    written = ", ".join(outputs.values())
-    print(f"wrote {written} ({int(valid.sum())} of {T} frames)")
-    return {"num_frames": T, "num_valid": int(valid.sum()), "outputs": outputs}
-
-
-def _render(mp4_path: Path, result: dict, ctx: dict) -> None:
-    T, video = len(result["valid"]), ctx["video"]
-    with tqdm(total=T, desc="rendering", unit="frame", disable=None) as bar:
-        skeleton_video.render(
-            mp4_path, result, ctx["cam"], video.frames() if video else None, ctx["fps"], bar.update
-        )
-
-
-def _write_files(args, ctx, name, prefix, result, h36m, npz_path, json_path) -> dict:
-    """A track's poses.npz, poses.json, trajectory.png and BVH / GLB: {kind: path}."""
-    T, fps, cam, size, out = len(result["valid"]), ctx["fps"], ctx["cam"], ctx["size"], ctx["out"]
-    valid, person, score = result["valid"], result["person"], result["score"]
-    cam_frame, world, x2d = result["pose_camera"], result["pose_world"], result["x2d"]
-    conf_out, filled, refined = result["conf"], result["filled"], ctx.get("refined")
-    if refined is not None:
-        rv, k = refined[1], refined[0].index(name)
     np.savez(npz_path, **result)
 
     def per_frame(a):
@@ -500,6 +470,13 @@ def _write_files(args, ctx, name, prefix, result, h36m, npz_path, json_path) -> 
     fig_path = out / f"{prefix}trajectory.png"
     _summary_figure(fig_path, world, valid, h36m, cam, fps)
     outputs = {"npz": str(npz_path), "json": str(json_path), "figure": str(fig_path)}
+    if not args.no_video:
+        video = ctx["video"]
+        with tqdm(total=T, desc="rendering", unit="frame", disable=None) as bar:
+            skeleton_video.render(
+                mp4_path, result, cam, video.frames() if video else None, fps, bar.update
+            )
+        outputs["mp4"] = str(mp4_path)
     if args.bvh or args.glb:
         anim = None
         if args.bvh:
@@ -512,7 +489,9 @@ def _write_files(args, ctx, name, prefix, result, h36m, npz_path, json_path) -> 
             glb_path = out / f"{name}.glb"
             motion_files.to_glb(glb_path, world, valid, fps=fps, anim=anim)
             outputs["glb"] = str(glb_path)
-    return outputs
+    written = ", ".join(outputs.values())
+    print(f"wrote {written} ({int(valid.sum())} of {T} frames)")
+    return {"num_frames": T, "num_valid": int(valid.sum()), "outputs": outputs}
 
 
 def _refined_record(rv, k: int, valid) -> dict:
