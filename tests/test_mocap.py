@@ -152,6 +152,31 @@ def test_label_balanced_frames_repeat_the_rare_labels(tmp_path):
     assert mocap.label_balanced_frames(mocap.load_npz(plain), 1.0, 20)[0].size == 55
 
 
+def test_subject_balance_multiplies_in_per_performer(tmp_path):
+    """subject_strength: performer "a" has 40 frames (two rigs' trials), "b" 10; the factors
+    multiply before the rounding and share the cap; 0 is the labels alone, bit for bit."""
+    path = tmp_path / "m.npz"
+    seqs = [np.full((n, 17, 3), k, np.float32) for k, n in enumerate((20, 20, 5, 5))]
+    labels = ["locomotion", "locomotion", "locomotion", "sitting"]
+    mocap.save_npz(path, seqs, seq_name=["a1", "a2", "b1", "b2"], subject=["a", "a", "b", "b"],
+                   split=["train"] * 4, extra={"label": labels})  # fmt: skip
+    data = mocap.load_npz(path, "train")
+    frames, repeats = mocap.label_balanced_frames(data, 0.0, 20, subject_strength=1.0)
+    assert repeats == {"locomotion/a": 1, "locomotion/b": 4, "sitting/b": 4}
+    assert np.bincount(data.seq_index[frames]).tolist() == [20, 20, 20, 20]
+    # label factor sqrt(45 / 5) = 3 times subject factor 2 for the sitting clip; capped at 5.
+    assert mocap.label_balanced_frames(data, 0.5, 20, subject_strength=0.5)[1]["sitting/b"] == 6
+    assert mocap.label_balanced_frames(data, 0.5, 5, subject_strength=0.5)[1]["sitting/b"] == 5
+    for k in (0.5, 1.0):
+        off, on = (
+            mocap.label_balanced_frames(data, k, 20),
+            mocap.label_balanced_frames(data, k, 20, subject_strength=0.0),
+        )
+        assert off[1] == on[1] and off[0].tolist() == on[0].tolist()
+    with pytest.raises(ValueError, match="subject_strength"):
+        mocap.label_balanced_frames(data, 0.5, 20, subject_strength=-0.1)
+
+
 def test_load_the_committed_cmu_excerpt():
     train, val = mocap.load_npz(MOCAP_NPZ, "train"), mocap.load_npz(MOCAP_NPZ, "val")
     assert (train.num_sequences, train.num_frames) == (37, 1963)

@@ -213,6 +213,12 @@ def test_label_balancing_repeats_the_training_roles_rare_labels(tmp_path):
     assert len(val["x2d"]) == len(walk)
     cfg.balance_labels = 0.0
     assert len(pipeline.make_lifting_data(cfg, "train")["x2d"]) == len(walk) + 12
+    # data.balance_subjects alone: the short sequence's performer repeated the same way.
+    mocap.save_npz(path, [walk, sit, walk], seq_name=["w", "s", "v"], subject=["a", "b", "a"],
+                   split=["train", "train", "val"], extra={"label": ["x"] * 3})  # fmt: skip
+    cfg.balance_subjects = 1.0
+    counts = np.bincount(pipeline.make_lifting_data(cfg, "train")["seq_index"])
+    assert counts[1] == round(len(walk) / 12) * 12 and counts[0] == len(walk)
 
 
 def test_any_rig_and_the_coco_route(tmp_path):

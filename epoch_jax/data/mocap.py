@@ -264,23 +264,40 @@ def load_npz(
 
 
 def label_balanced_frames(
-    data: MocapData, strength: float, max_repeat: int
+    data: MocapData, strength: float, max_repeat: int, subject_strength: float = 0.0
 ) -> tuple[np.ndarray, dict[str, int]]:
     """(M,) frame indices into `data.poses` that repeat each motion label's frames about
     (n_most / n_label) ** strength times (n: the label's frame count, n_most the largest's;
     rounded, at least 1, at most `max_repeat`), so that a few hundred frames of sitting are not
     lost among thousands of walking; and the repeat count per label. `strength` 0 keeps every
-    frame once; 1 gives every label about the frames of the largest (within `max_repeat`)."""
-    if not 0.0 <= strength <= 1.0:
-        raise ValueError(f"strength: expected a value in [0, 1], got {strength}")
+    frame once; 1 gives every label about the frames of the largest (within `max_repeat`).
+
+    `subject_strength` > 0 multiplies in the same factor per performer (`data.subject`, over
+    every rig that carries them) before the rounding, so that one performer's many trials do
+    not outweigh the others'; the counts are then per "label/subject" pair. 0: labels alone.
+    """
+    for name, value in (("strength", strength), ("subject_strength", subject_strength)):
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name}: expected a value in [0, 1], got {value}")
     frame_label = data.label[data.seq_index] if data.label.size else np.full(data.num_frames, "")
-    names, counts = np.unique(frame_label, return_counts=True)
-    if names.size == 0:
+    if frame_label.size == 0:
         return np.arange(0), {}
-    repeat = np.clip(np.rint((counts.max() / counts) ** strength), 1, max(1, int(max_repeat)))
-    per_frame = repeat.astype(np.int64)[np.searchsorted(names, frame_label)]
+    factor = _balance_factor(frame_label, strength)
+    key = frame_label
+    if subject_strength > 0.0:
+        frame_subject = data.subject[data.seq_index]
+        factor = factor * _balance_factor(frame_subject, subject_strength)
+        key = np.char.add(np.char.add(frame_label.astype(str), "/"), frame_subject.astype(str))
+    per_frame = np.clip(np.rint(factor), 1, max(1, int(max_repeat))).astype(np.int64)
     frames = np.repeat(np.arange(data.num_frames), per_frame)
-    return frames, {str(k): int(r) for k, r in zip(names, repeat, strict=True)}
+    names, first = np.unique(key, return_index=True)
+    return frames, {str(k): int(per_frame[i]) for k, i in zip(names, first, strict=True)}
+
+
+def _balance_factor(group: np.ndarray, strength: float) -> np.ndarray:
+    """(N,) float (n_most / n_group) ** strength for each of N items' group (unrounded)."""
+    names, counts = np.unique(group, return_counts=True)
+    return ((counts.max() / counts) ** strength)[np.searchsorted(names, group)]
 
 
 def save_npz(

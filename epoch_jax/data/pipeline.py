@@ -127,6 +127,11 @@ def default_data_config() -> ml_collections.ConfigDict:
     # times, at most `balance_max_repeat` (`mocap.label_balanced_frames`). 0: off (a file
     # without labels is one label either way).
     cfg.balance_labels = 0.0
+    # The same per performer (the npz's `subject`, across every rig that carries them),
+    # multiplied in before the rounding and within the same cap, so that one person's many
+    # trials (CMU subject 1's on two skeletons in the issue-33 mixture) do not crowd out the
+    # others'. 0: off.
+    cfg.balance_subjects = 0.0
     cfg.balance_max_repeat = 20
     # The dataset readers' options (h36m, mpi_inf_3dhp, 3dpw; see their `load` docstrings).
     cfg.subsample = 1  # keep every k-th frame
@@ -391,9 +396,10 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             mode=cfg["placement"],
         )
         seq = mo.seq_index
-        if split == "train" and float(cfg["balance_labels"]) > 0.0:
+        balance = float(cfg["balance_labels"]), float(cfg.get("balance_subjects", 0.0))
+        if split == "train" and max(balance) > 0.0:
             frames, repeats = mocap.label_balanced_frames(
-                mo, float(cfg["balance_labels"]), int(cfg["balance_max_repeat"])
+                mo, balance[0], int(cfg["balance_max_repeat"]), subject_strength=balance[1]
             )
             poses, seq = poses[frames], seq[frames]
             log.info("%s/%s: label-balanced, frames repeated %s", name, split, repeats)
