@@ -254,6 +254,22 @@ def test_the_bone_target_from_another_file_is_that_file_as_the_training_set(tmp_
     assert np.abs(got - own).max() > 0.02  # the file's proportions, not the training set's
 
 
+def test_the_rig_balance_never_reweights_the_bone_targets_file(tmp_path):
+    """data.balance_rigs repeats the training set's rare rig; the target's file is read as
+    it is (it was chosen for its skeletons' proportions)."""
+    path = tmp_path / "rigs.npz"
+    poses = synthetic.sample_poses(0, 24)
+    mocap.save_npz(path, [poses[:20], poses[20:]], seq_name=["a", "b"], subject=["s"] * 2,
+                   split=["train"] * 2, extra={"rig": ["base", "own"]})  # fmt: skip
+    config = _mocap_config(str(path))
+    config.data.balance_rigs = 1.0
+    config.loss.bone_prior_data = str(path)
+    balanced = pipeline.make_lifting_data(config.data, "train")["y3d"].shape[0]
+    plain = liftnet_task.bone_prior_data(config)["y3d"].shape[0]
+    config.data.balance_rigs = 0.0
+    assert plain == pipeline.make_lifting_data(config.data, "train")["y3d"].shape[0] < balanced
+
+
 def test_a_bad_bone_prior_data_is_a_config_error_before_the_prior_fit(tmp_path):
     path = _mocap_npz(tmp_path / "train.npz", 1.0)
     config = _mocap_config(path)

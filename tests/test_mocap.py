@@ -177,6 +177,26 @@ def test_subject_balance_multiplies_in_per_performer(tmp_path):
         mocap.label_balanced_frames(data, 0.5, 20, subject_strength=-0.1)
 
 
+def test_rig_balance_multiplies_in_per_skeleton(tmp_path):
+    """rig_strength: the npz's per-sequence `rig` ("base" 30 frames, "own" 10), read by
+    `load_npz` ("" where a file has none); its factor multiplies in with the others'."""
+    path = tmp_path / "m.npz"
+    seqs = [np.full((n, 17, 3), k, np.float32) for k, n in enumerate((30, 5, 5))]
+    mocap.save_npz(path, seqs, seq_name=["a", "b", "c"], subject=["p", "p", "q"],
+                   split=["train"] * 3, extra={"rig": ["base", "own", "own"]})  # fmt: skip
+    data = mocap.load_npz(path, "train")
+    assert data.rig.tolist() == ["base", "own", "own"]
+    frames, repeats = mocap.label_balanced_frames(data, 0.0, 20, rig_strength=1.0)
+    assert repeats == {"/base": 1, "/own": 3}
+    assert np.bincount(data.seq_index[frames]).tolist() == [30, 15, 15]
+    # subject q: 5 frames against p's 35 (x7); with the rig's x3, capped at 20.
+    both = mocap.label_balanced_frames(data, 0.0, 20, subject_strength=1.0, rig_strength=1.0)
+    assert both[1] == {"/p/base": 1, "/p/own": round(35 / 35 * 3), "/q/own": 20}
+    plain = tmp_path / "plain.npz"
+    mocap.save_npz(plain, seqs, seq_name=["a", "b", "c"], subject=["p"] * 3, split=["train"] * 3)
+    assert mocap.load_npz(plain).rig.tolist() == [""] * 3
+
+
 def test_load_the_committed_cmu_excerpt():
     train, val = mocap.load_npz(MOCAP_NPZ, "train"), mocap.load_npz(MOCAP_NPZ, "val")
     assert (train.num_sequences, train.num_frames) == (37, 1963)

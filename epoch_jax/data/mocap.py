@@ -71,6 +71,8 @@ class MocapData:
       dropped: frames removed while loading, by reason (e.g. {"nan": 3}); all zero if none.
       label: (S,) str motion label per sequence (locomotion, sitting, floor, sport, gesture,
         daily: `benchmarks/more_motion.py`), "" where the file has none.
+      rig: (S,) str skeleton each sequence was converted from (`benchmarks/more_motion.py`:
+        "base" for the dev character, "cmu_asfamc", ...), "" where the file has none.
     """
 
     poses: np.ndarray
@@ -84,6 +86,7 @@ class MocapData:
     path: str = ""
     dropped: Mapping[str, int] = dataclasses.field(default_factory=dict)
     label: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, str))
+    rig: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, str))
 
     @property
     def num_frames(self) -> int:
@@ -162,11 +165,7 @@ def load_npz(
     for key in ("seq_name", "subject", "split"):
         per_seq[key] = _as_str_array(raw[key], path, key)
         check_shape(per_seq[key], (s,), path, key)
-    if "label" in raw:
-        label = _as_str_array(raw["label"], path, "label")
-        check_shape(label, (s,), path, "label")
-    else:
-        label = np.full(s, "", dtype="<U1")
+    label, rig = (_optional_str_field(raw, key, s, path) for key in ("label", "rig"))
     if "fps" in raw:
         fps = np.asarray(raw["fps"], np.float32)
         check_shape(fps, (s,), path, "fps")
@@ -260,11 +259,25 @@ def load_npz(
         path=str(path),
         dropped={"nan": dropped_nan},
         label=label[keep],
+        rig=rig[keep],
     )
 
 
+def _optional_str_field(raw, key: str, s: int, path) -> np.ndarray:
+    """(S,) str per-sequence field `key` of the npz, "" for each sequence where it has none."""
+    if key not in raw:
+        return np.full(s, "", dtype="<U1")
+    values = _as_str_array(raw[key], path, key)
+    check_shape(values, (s,), path, key)
+    return values
+
+
 def label_balanced_frames(
-    data: MocapData, strength: float, max_repeat: int, subject_strength: float = 0.0
+    data: MocapData,
+    strength: float,
+    max_repeat: int,
+    subject_strength: float = 0.0,
+    rig_strength: float = 0.0,
 ) -> tuple[np.ndarray, dict[str, int]]:
     """(M,) frame indices into `data.poses` that repeat each motion label's frames about
     (n_most / n_label) ** strength times (n: the label's frame count, n_most the largest's;
@@ -274,20 +287,26 @@ def label_balanced_frames(
 
     `subject_strength` > 0 multiplies in the same factor per performer (`data.subject`, over
     every rig that carries them) before the rounding, so that one performer's many trials do
-    not outweigh the others'; the counts are then per "label/subject" pair. 0: labels alone.
+    not outweigh the others'; `rig_strength` the same per skeleton (`data.rig`), so that one
+    rig's proportions do not outweigh the others'. The counts are then per "label/subject/rig"
+    (the parts switched on). Both 0: labels alone.
     """
-    for name, value in (("strength", strength), ("subject_strength", subject_strength)):
+    strengths = {"strength": strength, "subject_strength": subject_strength}
+    strengths["rig_strength"] = rig_strength
+    for name, value in strengths.items():
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{name}: expected a value in [0, 1], got {value}")
     frame_label = data.label[data.seq_index] if data.label.size else np.full(data.num_frames, "")
     if frame_label.size == 0:
         return np.arange(0), {}
     factor = _balance_factor(frame_label, strength)
-    key = frame_label
-    if subject_strength > 0.0:
-        frame_subject = data.subject[data.seq_index]
-        factor = factor * _balance_factor(frame_subject, subject_strength)
-        key = np.char.add(np.char.add(frame_label.astype(str), "/"), frame_subject.astype(str))
+    key = frame_label.astype(str)
+    rig = data.rig if data.rig.size else np.full(data.subject.shape, "")
+    for group, k in ((data.subject, subject_strength), (rig, rig_strength)):
+        if k > 0.0:
+            frame_group = group[data.seq_index].astype(str)
+            factor = factor * _balance_factor(frame_group, k)
+            key = np.char.add(np.char.add(key, "/"), frame_group)
     per_frame = np.clip(np.rint(factor), 1, max(1, int(max_repeat))).astype(np.int64)
     frames = np.repeat(np.arange(data.num_frames), per_frame)
     names, first = np.unique(key, return_index=True)

@@ -132,6 +132,9 @@ def default_data_config() -> ml_collections.ConfigDict:
     # trials (CMU subject 1's on two skeletons in the issue-33 mixture) do not crowd out the
     # others'. 0: off.
     cfg.balance_subjects = 0.0
+    # The same per skeleton (the npz's `rig`: the dev character "base", the CMU subjects' own
+    # "cmu_asfamc", ...), so that one rig's proportions do not outweigh the others'. 0: off.
+    cfg.balance_rigs = 0.0
     cfg.balance_max_repeat = 20
     # The dataset readers' options (h36m, mpi_inf_3dhp, 3dpw; see their `load` docstrings).
     cfg.subsample = 1  # keep every k-th frame
@@ -396,10 +399,15 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             mode=cfg["placement"],
         )
         seq = mo.seq_index
-        balance = float(cfg["balance_labels"]), float(cfg.get("balance_subjects", 0.0))
+        balance = [float(cfg.get(k, 0.0)) for k in ("balance_subjects", "balance_rigs")]
+        balance = [float(cfg["balance_labels"]), *balance]
         if split == "train" and max(balance) > 0.0:
             frames, repeats = mocap.label_balanced_frames(
-                mo, balance[0], int(cfg["balance_max_repeat"]), subject_strength=balance[1]
+                mo,
+                balance[0],
+                int(cfg["balance_max_repeat"]),
+                subject_strength=balance[1],
+                rig_strength=balance[2],
             )
             poses, seq = poses[frames], seq[frames]
             log.info("%s/%s: label-balanced, frames repeated %s", name, split, repeats)

@@ -28,8 +28,9 @@ ratios over the training poses, quadratic outside: a population of bodies, for d
 proportions are augmented, `config.data.proportions`) or "batch" (the batch's own mean
 ratios, no external prior). "data" and "range" read the training set's 3D poses, or with
 `config.loss.bone_prior_data` a path, the training role of that mocap npz through the same
-data config (its `path` swapped: the same split, label balance and augmentation), e.g. the
-dev mocap's proportions while training on a mixture of other skeletons.
+data config (its `path` swapped: the same split, label and subject balance and augmentation,
+no rig balance), e.g. the dev mocap's proportions while training on a mixture of other
+skeletons.
 
 State: `training.state.TrainState` with `params` = LiftNet's Flax params and
 `extra = {"flow_prior": {"params", "low", "span"} | None, "bone_prior": (16,) | None}`.
@@ -365,9 +366,11 @@ def bone_prior_source(config: ml_collections.ConfigDict) -> str:
 def bone_prior_data(config: ml_collections.ConfigDict) -> dict:
     """The training role of `config.loss.bone_prior_data`'s npz, as `make_lifting_data` makes
     it with `config.data` and that path: {"y3d": (M, 17, 3) mm, ...}. The COCO route is off
-    (it changes the 2D only), so its `y3d` are the ones that file would train on."""
+    (it changes the 2D only), so its `y3d` are the ones that file would train on; so is the
+    rig balance (`data.balance_rigs`): the file was chosen for its skeletons' proportions, and
+    reweighting its rigs (the dev mocap has three) would move the target off them."""
     data = config.data.to_dict()
-    data.update(path=bone_prior_source(config), coco_fraction=0.0)
+    data.update(path=bone_prior_source(config), coco_fraction=0.0, balance_rigs=0.0)
     return pipeline.make_lifting_data(data, "train")
 
 
