@@ -493,12 +493,15 @@ def initial_floor(lifts: list, pitch=None, roll=None, height=None):
         C = np.cov((pts - pts.mean(0)).T) / SIGMA_FLOOR_MM**2 if len(pts) > 2 else 0.0
         lam = 1.0 / math.sin(math.radians(SIGMA_UP_DEG / 2.0)) ** 2
         M = C + lam * (np.eye(3) - np.outer(s, s))
+        up = np.linalg.eigh(M)[1][:, 0]
+        if abs(up @ s) < math.cos(math.radians(MAX_FLOOR_TILT_DEG)):
+            # The feet's own plane is not under the people (keypoints off, or no floor); asked
+            # before the roll prior, which would level any plane.
+            return None
         if roll is None:  # up's component along the camera's x axis is sin(roll) cos(pitch)
             M[0, 0] += 1.0 / math.sin(math.radians(SIGMA_ROLL_DEG)) ** 2
-        up = np.linalg.eigh(M)[1][:, 0]
+            up = np.linalg.eigh(M)[1][:, 0]
         up = up if up @ s > 0 else -up
-        if up @ s < math.cos(math.radians(MAX_FLOOR_TILT_DEG)):
-            return None  # the feet's plane is not under the people (keypoints off, or no floor)
     p_est = math.asin(float(np.clip(-up[2], -1.0, 1.0)))
     r_est = math.atan2(float(up[0]), float(-up[1]))
     if pitch is not None:
