@@ -306,25 +306,6 @@ def test_feet_still_in_the_image_are_contacts_on_a_known_floor():
     assert both[:, 0, 1].max() < 0.01  # the ankle moving in the image is no contact
 
 
-def test_limb_fold_from_the_bones_is_the_losses_limb_fold_of_the_joints():
-    """The solve's knee / elbow term takes the bones' own directions; it must equal EPOCH's
-    limbs term (`losses.limb_fold`) of the joints those bones make, bent either way."""
-    import jax.numpy as jnp
-
-    from epoch_jax.objectives import losses
-
-    rng = np.random.default_rng(3)
-    d = rng.normal(size=(6, 2, 16, 3)).astype(np.float32)
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    L = rng.uniform(80.0, 450.0, (2, 16)).astype(np.float32)
-    ancestry = video_refine._ancestry()
-    joints = np.einsum("jb,tpbk->tpjk", ancestry, d * L[None, :, :, None])
-    want = np.asarray(losses.limb_fold(jnp.asarray(joints)))
-    got = np.asarray(video_refine._limb_fold(jnp.asarray(d), jnp.asarray(L), ancestry))
-    assert (want > 0.05).any() and (want < -0.05).any()  # both folds are in the draw
-    np.testing.assert_allclose(got, want, atol=2e-6)
-
-
 def test_a_given_camera_over_no_flat_floor_drops_the_floor_terms(clip):
     """The floor checks run when the camera is given too: the same walk climbing 400 mm over
     the clip (a ramp) through the true camera keeps its climb, with one line saying why."""

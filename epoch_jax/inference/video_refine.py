@@ -62,6 +62,7 @@ from epoch_jax.geometry import camera, skeleton
 from epoch_jax.geometry.camera import Camera
 from epoch_jax.inference import lifter
 from epoch_jax.motion import animation
+from epoch_jax.objectives import losses
 
 # ----------------------------------------------------------------------------- constants
 # Fields of view across the image's long side the restarts start from (phones and webcams
@@ -263,27 +264,6 @@ def _joints_camera(theta, data, cam_values, groups, ancestry):
     return joints, d, L
 
 
-def _limb_fold(d, L, ancestry):
-    """`losses.limb_fold` of the joints that (T, P, 16, 3) unit bone directions and (P, 16)
-    lengths make, (T, P, 4), from the bones themselves: each limb's two segments are bones
-    (bone b's direction is unit(child - parent)), so there are no joint differences to take and
-    normalise; only the body normal is. The same values; the gradient costs ~2.5 times less
-    than through the joints (BENCHMARKS.md, "Video refinement")."""
-    bones = d * L[None, :, :, None]
-
-    def rel(j):  # joint j - the root, (T, P, 3)
-        return jnp.einsum("b,tpbk->tpk", ancestry[j], bones)
-
-    (r_hip, l_hip), (low, high) = skeleton.HIPS, skeleton.SPINE_AXIS
-    normal = jnp.cross(rel(l_hip) - rel(r_hip), rel(high) - rel(low))
-    normal = normal / jnp.sqrt(jnp.sum(normal * normal, -1, keepdims=True) + 1e-12)
-    mid = np.array([b for _, b, _ in skeleton.LIMBS]) - 1  # bone index = child joint - 1
-    end = np.array([c for _, _, c in skeleton.LIMBS]) - 1
-    proximal = jnp.sum(normal[..., None, :] * d[..., mid, :], -1)
-    distal = jnp.sum(normal[..., None, :] * d[..., end, :], -1)
-    return jnp.asarray(skeleton.LIMB_FOLD_SIGN, d.dtype) * (proximal - distal)
-
-
 def _camera_values(theta_cam, given, fixed):
     raw = {
         "f": jnp.exp(theta_cam["logf"]),
@@ -337,7 +317,7 @@ def _contacts_3d(feet, fps, floor_on=True, still2d=None):
 
 def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
     cam = _camera_values(theta["cam"], given, fixed)
-    joints, d, L = _joints_camera(theta, data, cam, groups, ancestry)
+    joints, d, _ = _joints_camera(theta, data, cam, groups, ancestry)
     w2 = data["w2d"]  # (T, P, 17)
     z = jnp.maximum(joints[..., 2], _MIN_DEPTH_MM)
     proj = cam["f"] * joints[..., :2] / z[..., None] + data["c"]
@@ -352,7 +332,7 @@ def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
     # Charbonnier (quadratic for jitter, linear for a heel strike's true spike).
     rho = 2.0 * (jnp.sqrt(1.0 + jnp.sum(acc**2, -1)) - 1.0)
     eacc = jnp.sum(aw * rho) / jnp.maximum(jnp.sum(aw) * 17.0, 1.0)
-    fold = jax.nn.relu(_limb_fold(d, L, ancestry)) / 0.1  # (T, P, 4)
+    fold = jax.nn.relu(losses.limb_fold(joints)) / 0.1  # (T, P, 4)
     elimb = jnp.sum(frame_w[..., None] * fold**2) / jnp.maximum(jnp.sum(frame_w) * 4.0, 1.0)
     # Only the feet and the spine's ends are needed in the world: 4 of 17 joints per step.
     key = jnp.stack([joints[:, :, j] for j in (*FEET, skeleton.ROOT, skeleton.NECK)], 2)
