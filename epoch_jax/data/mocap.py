@@ -291,8 +291,11 @@ def label_balanced_frames(
     rig's proportions do not outweigh the others'. The counts are then per "label/subject/rig"
     (the parts switched on). Both 0: labels alone.
     """
-    strengths = {"strength": strength, "subject_strength": subject_strength}
-    strengths["rig_strength"] = rig_strength
+    strengths = {
+        "strength": strength,
+        "subject_strength": subject_strength,
+        "rig_strength": rig_strength,
+    }
     for name, value in strengths.items():
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{name}: expected a value in [0, 1], got {value}")

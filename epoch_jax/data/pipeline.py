@@ -399,15 +399,17 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             mode=cfg["placement"],
         )
         seq = mo.seq_index
-        balance = [float(cfg.get(k, 0.0)) for k in ("balance_subjects", "balance_rigs")]
-        balance = [float(cfg["balance_labels"]), *balance]
-        if split == "train" and max(balance) > 0.0:
+        # Configs written before the subject and rig balance have neither: 0.
+        labels, subjects, rigs = (
+            float(cfg.get(k, 0.0)) for k in ("balance_labels", "balance_subjects", "balance_rigs")
+        )
+        if split == "train" and max(labels, subjects, rigs) > 0.0:
             frames, repeats = mocap.label_balanced_frames(
                 mo,
-                balance[0],
+                labels,
                 int(cfg["balance_max_repeat"]),
-                subject_strength=balance[1],
-                rig_strength=balance[2],
+                subject_strength=subjects,
+                rig_strength=rigs,
             )
             poses, seq = poses[frames], seq[frames]
             log.info("%s/%s: label-balanced, frames repeated %s", name, split, repeats)

@@ -50,9 +50,9 @@ CANVAS = 235  # the background grey of the 3D panels and the video-less canvas
 
 
 def encoder_threads() -> int:
-    """ffmpeg's encoding threads: the cores but one, which draws the frames. On 2 cores one
-    thread took 1.86 ms of CPU per frame against 2.25 with x264's own choice, for the same
-    bytes (1,500 dev-mocap frames at 1,360 x 360, BENCHMARKS.md "lift_video's speed")."""
+    """ffmpeg's encoding threads: the cores but one, which draws the frames (on 2 cores one
+    thread spent less CPU per frame than x264's own choice, for the same bytes: BENCHMARKS.md,
+    "lift_video's speed")."""
     return max(1, (os.cpu_count() or 2) - 1)
 
 
