@@ -33,6 +33,13 @@ to ground", 02_06 "bend over, scoop up", 02_10 "wash self"; 1,249 frames) have t
 --unseen-split=unseen` scores them the same way on their own skeletons (`unseen_rig`,
 `unseen_any`).
 
+Per motion label (issue 33): `--make-holdout --holdout-labels` also moves `label_holdout_names`
+to `unseen` (every second sequence by name of each label of `HELD_LABELS`, among the other
+sources' clips); `--by-label` adds a row pair `unseen_<label>_rig` / `unseen_<label>_any` per
+motion label (the file's per-sequence `label`) of the unseen split and of `--extra-unseen=NPZ`
+(every sequence of another file: the DeepMimic clips that may only benchmark,
+`benchmarks/more_motion.py --use=benchmark`); the pooled pair stays the split's alone.
+
 Noise rows (the `own` rig pairs; the floor is the PA-MPJPE of the true depths on the noisy
 rays, what a lift that back-projects the 2D it is given cannot beat): `noise5`, `noise10`
 (isotropic N(0, sigma^2) px), `detector5` (per-joint std of
@@ -95,6 +102,13 @@ CONF1_SUFFIX = "_conf1"  # a noise row with confidence 1 everywhere (`--noise-co
 # {name: (sigma px, per-joint profile, rate, std in s)}; sigma and profile name the base row.
 OUTLIER_ROWS = {"outliers5": (5.0, True, 0.05, 0.3)}
 UNSEEN_MOTION = ("cmu_01_08_iclone", "cmu_02_06_iclone", "cmu_02_10_iclone")
+# Issue 33's per-label rows: the labels that the dev mocap has (almost) none of, held out of a
+# twin by a rule fixed before any score (not picked by them): every second sequence by name of
+# each label, among the clips of sources other than the dev character and the CMU subjects' own
+# skeletons (those are CMU trials, held out by trial: `UNSEEN_MOTION`), so that half of each
+# label still trains.
+HELD_LABELS = ("sitting", "floor", "gesture", "daily")
+_TRIAL_RIGS = ("base", "cmu_asfamc")
 TARGET_BODY = 1.05
 TARGET_NOISE5 = 1.25
 
@@ -123,6 +137,24 @@ def cmu_trial(name: str) -> str | None:
     skeleton), else None."""
     match = re.fullmatch(r"cmu_(?:asfamc_)?(\d+_\d+)(?:_[a-z]+)?", name)
     return match.group(1) if match else None
+
+
+def label_holdout_names(path: str) -> tuple[str, ...]:
+    """The sequences of the mocap npz `path` that `--holdout-labels` holds out (`HELD_LABELS`'s
+    rule): for each held label, the 2nd, 4th, ... sequence by name among those whose `rig` is
+    not one of `_TRIAL_RIGS`. Empty for a file without labels."""
+    mo = mocap.load_npz(path, None)
+    if mo.label.size == 0 or mo.rig.size == 0:
+        return ()
+    names = []
+    for label in HELD_LABELS:
+        own = sorted(
+            str(n)
+            for n, lab, rig in zip(mo.seq_name, mo.label, mo.rig, strict=True)
+            if lab == label and rig not in _TRIAL_RIGS
+        )
+        names += own[1::2]
+    return tuple(names)
 
 
 def write_motion_holdout(src: str, dst: str, names=UNSEEN_MOTION) -> int:
@@ -169,10 +201,15 @@ def _noisy(rig: dict, sigma: float, detector: bool, rng: np.random.Generator) ->
 
 
 def build_rows(
-    poses: np.ndarray, unseen: np.ndarray | None, seed: int = 0, noise_confidence: bool = False
+    poses: np.ndarray,
+    unseen: np.ndarray | None,
+    seed: int = 0,
+    noise_confidence: bool = False,
+    unseen_by_label: dict[str, np.ndarray] | None = None,
 ) -> dict[str, dict]:
     """{row name: lifting data (x2d, y3d, cam, ...)}: `<body>_<cameras>`, the noise rows
-    and, given `unseen` poses, `unseen_<cameras>`. Deterministic given `seed`. With
+    and, given `unseen` poses, `unseen_<cameras>`, then `unseen_<label>_<cameras>` for each
+    label of `unseen_by_label` ({label: (N, 17, 3) poses}). Deterministic given `seed`. With
     `noise_confidence` the noise rows have a "conf" (N, 17) and `<noise>_conf1` rows follow
     them (module docstring, "Confidences")."""
     rows = {}
@@ -205,7 +242,23 @@ def build_rows(
     if unseen is not None:
         for which in CAMERA_SETS:
             rows[f"unseen_{which}"] = _through(unseen, which, seed)
+    for label, labelled in (unseen_by_label or {}).items():
+        for which in CAMERA_SETS:
+            rows[f"unseen_{label}_{which}"] = _through(labelled, which, seed)
     return rows
+
+
+def load_unseen(sources: list[tuple[str, str | None]], max_poses: int = 0):
+    """(N, 17, 3) placed poses of every (npz, split) of `sources` (split None: all of that
+    file) and their (N,) motion labels ("" where a file has none)."""
+    poses, labels = [], []
+    for path, split in sources:
+        placed, pick = lifters.load_poses(path, split, max_poses)
+        mo = mocap.load_npz(path, split)
+        per_seq = mo.label if mo.label.size else np.full(mo.num_sequences, "")
+        poses.append(placed)
+        labels.append(per_seq[mo.seq_index][pick].astype(str))
+    return np.concatenate(poses), np.concatenate(labels)
 
 
 def reference_row(name: str) -> str:
@@ -275,27 +328,44 @@ def main(argv=None) -> dict:
     ap.add_argument("--unseen-split", default="", help="a split of motion held out of training")
     ap.add_argument("--make-holdout", default="", help="write the unseen-motion npz and exit")
     ap.add_argument(
+        "--holdout-labels",
+        action="store_true",
+        help="--make-holdout also holds out label_holdout_names (per-label rows)",
+    )
+    ap.add_argument(
+        "--extra-unseen", default="", help="an npz whose every sequence joins the unseen motion"
+    )
+    ap.add_argument("--by-label", action="store_true", help="unseen rows per motion label too")
+    ap.add_argument(
         "--noise-confidence",
         action="store_true",
         help="the noise rows with simulated per-joint confidences, and <noise>_conf1 rows",
     )
     args = ap.parse_args(argv)
     if args.make_holdout:
-        frames = write_motion_holdout(args.data, args.make_holdout)
-        print(json.dumps({"holdout": args.make_holdout, "unseen_frames": frames}))
-        return {"holdout": args.make_holdout, "unseen_frames": frames}
+        names = UNSEEN_MOTION + (label_holdout_names(args.data) if args.holdout_labels else ())
+        frames = write_motion_holdout(args.data, args.make_holdout, names)
+        out = {"holdout": args.make_holdout, "unseen_frames": frames, "unseen": list(names)}
+        print(json.dumps(out))
+        return out
     lifters.check_model_arguments(ap, args)
     t0 = time.perf_counter()
     models = lifters.load_models(args.workdir, args.bundled)
     poses, _ = lifters.load_poses(args.data, args.split, args.max_poses)
-    unseen = None
-    if args.unseen_split:
+    unseen, by_label = None, None
+    if args.unseen_split:  # the pooled rows: the split alone, as they always were
         unseen, _ = lifters.load_poses(args.data, args.unseen_split, args.max_poses)
-    rows = build_rows(poses, unseen, args.seed, args.noise_confidence)
+    sources = [(args.data, args.unseen_split)] if args.unseen_split else []
+    sources += [(args.extra_unseen, None)] if args.extra_unseen else []
+    if args.by_label and sources:
+        labelled, labels = load_unseen(sources, args.max_poses)
+        by_label = {lab: labelled[labels == lab] for lab in sorted(set(labels) - {""})}
+    rows = build_rows(poses, unseen, args.seed, args.noise_confidence, by_label)
     results = {
         "data": str(args.data),
         "split": args.split,
         "unseen_split": args.unseen_split,
+        "extra_unseen": args.extra_unseen,
         "noise_confidence": bool(args.noise_confidence),
         "num_poses": int(poses.shape[0]),
         "rows": {

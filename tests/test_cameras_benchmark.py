@@ -202,6 +202,43 @@ def test_bodies_motion_holdout_moves_the_named_sequences_out_of_their_split(npz,
         bodies.write_motion_holdout(str(npz), str(dst), names=("zz",))
 
 
+def test_bodies_per_label_holdout_and_rows(npz, tmp_path):
+    """`--holdout-labels` holds out every second clip by name of each held label, never the
+    dev character's or a CMU subject's own skeleton (held out by trial); `--by-label` rows
+    are the unseen poses of one label each."""
+    bodies = _load(REPO / "benchmarks" / "bodies.py", "bench_bodies_labels")
+    poses = mocap.load_npz(npz, None).poses
+    names = ["ual_sit_c", "ual_sit_a", "base_sit", "ual_sit_b", "ad_wave", "asf_daily", "pymo"]
+    cut = [0, 3, 6, 9, 12, 15, 18, 26]
+    labelled = tmp_path / "labelled.npz"
+    mocap.save_npz(
+        labelled, [poses[a:b] for a, b in zip(cut, cut[1:])], seq_name=names,
+        subject=["u"] * 7, split=["train"] * 7,
+        extra={"label": ["sitting", "sitting", "sitting", "sitting", "gesture", "daily",
+                         "locomotion"],
+               "rig": ["ual", "ual", "base", "ual", "ad", "cmu_asfamc", "pymo"]},
+    )  # fmt: skip
+    held = bodies.label_holdout_names(str(labelled))
+    assert held == ("ual_sit_b",)  # sorted a, b, c: the second; one gesture clip: none
+    assert bodies.label_holdout_names(str(npz)) == ()  # no labels: nothing
+    dst = tmp_path / "held.npz"
+    assert bodies.write_motion_holdout(str(labelled), str(dst), names=held + ("ad_wave",)) == 6
+    got, labels = bodies.load_unseen([(str(dst), "unseen"), (str(npz), None)])
+    assert labels.tolist() == ["sitting"] * 3 + ["gesture"] * 3 + [""] * 26  # unlabelled file
+    got, labels = got[:6], labels[:6]
+    by_label = {lab: got[labels == lab] for lab in ("gesture", "sitting")}
+    rows = bodies.build_rows(got, got, unseen_by_label=by_label)
+    assert list(rows)[-6:] == [
+        "unseen_rig", "unseen_any", "unseen_gesture_rig", "unseen_gesture_any",
+        "unseen_sitting_rig", "unseen_sitting_any",
+    ]  # fmt: skip
+    np.testing.assert_array_equal(
+        rows["unseen_sitting_rig"]["y3d"],
+        rows["unseen_rig"]["y3d"][rows["unseen_rig"]["frame"] < 3],
+    )
+    assert bodies.reference_row("unseen_sitting_any") == "own_rig"
+
+
 def test_bodies_noise_confidence_rows(npz, run):
     """`--noise-confidence`: each noise row carries the noise model's confidences of its 2D
     and a `_conf1` row with confidence 1 follows it; a network without the confidence input
