@@ -765,8 +765,10 @@ def _refine(
     # The checks' lift serves the solve where the camera set-up stayed as it was checked.
     prepared = {f0: (lift, plane)} if not held and stride == 1 else None
     # Feet still in the image are contacts too, on a floor whose tilt is known (given or
-    # estimated): pulled onto an assumed floor they bent the people.
-    contacts_2d = not no_floor and not {"pitch", "roll"} & set(held)
+    # estimated): pulled onto an assumed floor they bent the people. Without floor terms they
+    # are held still where they are, which needs no floor: the lift's depth jitter (~100 mm
+    # per frame at 5 m) hides a planted foot from the 3D test alone.
+    contacts_2d = no_floor or not {"pitch", "roll"} & set(held)
     out = _run(
         x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, prepared, contacts_2d
     )
