@@ -4,6 +4,7 @@ untrained LiftNet run (written as `training.loop.fit` writes one, without traini
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import math
 from pathlib import Path
@@ -212,7 +213,7 @@ def test_bodies_per_label_holdout_and_rows(npz, tmp_path):
     cut = [0, 3, 6, 9, 12, 15, 18, 26]
     labelled = tmp_path / "labelled.npz"
     mocap.save_npz(
-        labelled, [poses[a:b] for a, b in zip(cut, cut[1:])], seq_name=names,
+        labelled, [poses[a:b] for a, b in itertools.pairwise(cut)], seq_name=names,
         subject=["u"] * 7, split=["train"] * 7,
         extra={"label": ["sitting", "sitting", "sitting", "sitting", "gesture", "daily",
                          "locomotion"],
@@ -222,7 +223,7 @@ def test_bodies_per_label_holdout_and_rows(npz, tmp_path):
     assert held == ("ual_sit_b",)  # sorted a, b, c: the second; one gesture clip: none
     assert bodies.label_holdout_names(str(npz)) == ()  # no labels: nothing
     dst = tmp_path / "held.npz"
-    assert bodies.write_motion_holdout(str(labelled), str(dst), names=held + ("ad_wave",)) == 6
+    assert bodies.write_motion_holdout(str(labelled), str(dst), names=(*held, "ad_wave")) == 6
     got, labels = bodies.load_unseen([(str(dst), "unseen"), (str(npz), None)])
     assert labels.tolist() == ["sitting"] * 3 + ["gesture"] * 3 + [""] * 26  # unlabelled file
     got, labels = got[:6], labels[:6]
