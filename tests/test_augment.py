@@ -221,6 +221,24 @@ def test_the_pipeline_augments_the_training_role_only():
     np.testing.assert_array_equal(val["y3d"], val0["y3d"])
 
 
+def test_plain_fraction_keeps_that_share_of_the_copies_as_they_were(dev_poses):
+    """`plain_fraction`: about that share of the copies is the pose as it was, and every other
+    copy is the one drawn without it (the plain draw comes last)."""
+    a, b = augment.default_augment_config(), augment.default_proportions_config()
+    a.copies, a.posture_prob, a.mirror_prob, b.spread = 4, 0.3, 0.5, 1.0
+    base, source = augment.augment(np.random.default_rng(0), dev_poses, a, b)
+    a.plain_fraction = 0.25
+    out, source2 = augment.augment(np.random.default_rng(0), dev_poses, a, b)
+    np.testing.assert_array_equal(source2, source)
+    plain = np.all(out == dev_poses[source], axis=(1, 2))
+    assert 0.18 < plain.mean() < 0.32, plain.mean()
+    np.testing.assert_array_equal(out[~plain], base[~plain])
+    assert not np.any(np.all(base == dev_poses[source], axis=(1, 2)))  # augmented: all moved
+    a.plain_fraction = 1.5
+    with pytest.raises(ValueError, match=r"augment\.plain_fraction"):
+        augment.check_configs(a, b)
+
+
 def test_bad_augmentation_settings_name_their_field():
     a, b = augment.default_augment_config(), augment.default_proportions_config()
     a.mirror_prob = 1.5

@@ -98,6 +98,10 @@ def default_augment_config() -> ml_collections.ConfigDict:
     cfg.posture_prob = 0.0  # probability of a leg posture, and of an arm posture (`set_postures`)
     cfg.mirror_prob = 0.0  # probability of the left-right mirror image
     cfg.placement = 0.0  # joint-placement offsets: 0 off, 1 the PLACEMENT_RANGES
+    # Share of the copies left as the pose was (own body, no posture, angle, mirror or
+    # placement change; still its own camera): plain poses mixed into the augmented ones, so
+    # that a fine-tuning on them does not forget the data it started from (issue 33).
+    cfg.plain_fraction = 0.0
     # Procedural poses (`synthetic.sample_poses`) added to a mocap training set, as a fraction
     # of its poses (before the copies).
     cfg.synthetic_fraction = 0.0
@@ -404,9 +408,11 @@ def check_configs(augment_cfg, proportions_cfg) -> None:
     a, b = augment_cfg, proportions_cfg
     if int(a["copies"]) < 1:
         raise ConfigError(f"config.data.augment.copies: expected >= 1, got {a['copies']}")
-    for name in ("angle_prob", "symmetric_prob", "posture_prob", "mirror_prob"):
-        if not 0.0 <= float(a[name]) <= 1.0:
-            raise ConfigError(f"config.data.augment.{name}: expected in [0, 1], got {a[name]}")
+    shares = ("angle_prob", "symmetric_prob", "posture_prob", "mirror_prob", "plain_fraction")
+    for name in shares:
+        value = a.get(name, 0.0)  # configs written before `plain_fraction`: 0
+        if not 0.0 <= float(value) <= 1.0:
+            raise ConfigError(f"config.data.augment.{name}: expected in [0, 1], got {value}")
     if not 0.0 <= float(a["angle_max_deg"]) < 180.0:
         raise ConfigError(
             f"config.data.augment.angle_max_deg: expected in [0, 180), got {a['angle_max_deg']}"
@@ -432,7 +438,8 @@ def augment(
     Each copy, independently: new proportions (`sample_lengths`, `retarget`), a posture
     (`set_postures`), then joint angles (`perturb_angles`), each re-grounded on the floor
     the pose stood on; the mirror image with probability `mirror_prob`; joint-placement
-    offsets (`perturb_placement`).
+    offsets (`perturb_placement`); then each copy with probability `plain_fraction` back to
+    its pose as it was (drawn last: the other copies are as without it).
     Returns (poses (N * copies, 17, 3) float32, source (N * copies,) the index of each
     copy's pose).
     """
@@ -455,4 +462,8 @@ def augment(
         out[pick] = mirror(out[pick])
     if float(a["placement"]) > 0.0:
         out = perturb_placement(rng, out, float(a["placement"]))
+    plain = float(a.get("plain_fraction", 0.0))  # configs written before the field: 0
+    if plain > 0.0:
+        keep = rng.random(out.shape[0]) < plain
+        out[keep] = np.asarray(poses, np.float32)[source[keep]]
     return out.astype(np.float32), source
