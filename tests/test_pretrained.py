@@ -115,10 +115,11 @@ def test_bundled_lift_without_params():
 
 # The shipped weights' mean PA-MPJPE (mm) on the committed CMU excerpt's val split (subject 7,
 # every 2nd frame, 247 poses, ground-truth 2D), measured when this bundle was committed
-# (issue 33's retrain on more motion; the previous bundle: 22.33 / 17.66): the Human3.6M
-# rig's four cameras (sequences placed as in training) and one any-camera rig draw per pose
-# (seed 0). A retrained bundle more than 10% worse fails.
-_BUNDLE_PA_MPJPE_MM = {"h36m_rig": 20.34, "any_cameras": 18.48}
+# (issue 33's retrain on more motion, stage 2 with a quarter of the copies plain; the earlier
+# bundles 22.33 / 17.66 and 20.34 / 18.48): the Human3.6M rig's four cameras (sequences
+# placed as in training) and one any-camera rig draw per pose (seed 0). A retrained bundle
+# more than 10% worse fails.
+_BUNDLE_PA_MPJPE_MM = {"h36m_rig": 17.42, "any_cameras": 13.86}
 
 
 @needs_bundle
