@@ -290,11 +290,15 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         # training on the augmented poses from a random init settled in a depth-flipped lift
         # or stayed worse on every body; the data bone prior (the augmented poses' mean
         # ratios), because the band let the ratios drift through high and wide cameras; L_limbs
-        # 10x the supplementary's weight, the term that tells the flipped lift apart.
+        # 10x the supplementary's weight, the term that tells the flipped lift apart. A quarter
+        # of the copies plain and lr 1e-4 (3e-4 and none before issue 33's bundle): on augmented
+        # poses alone, at 3e-4, the fine-tuning forgot 3-6 mm of stage 1's own-skeleton and
+        # noise figures (BENCHMARKS.md, "Stage 2 without the cost").
         config = get_config("release")
         config.train.init_from = "workdirs/release"  # `--config=configs/liftnet.py:release`
         config.train.steps = 4000
-        config.optim.lr = 3e-4
+        config.optim.lr = 1e-4
+        config.data.augment.plain_fraction = 0.25
         config.data.cameras_per_pose = 1
         config.data.augment.copies = 8
         config.data.augment.posture_prob = 0.25

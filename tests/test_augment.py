@@ -354,7 +354,8 @@ def test_augmentation_is_off_in_the_paper_presets_and_the_release_and_on_in_anyo
     anyone = _liftnet_config("anyone")
     assert augment.is_active(anyone.data.augment, anyone.data.proportions)
     assert anyone.data.augment.mirror_prob > 0 and anyone.data.proportions.spread > 0
-    assert anyone.train.init_from == "workdirs/release" and anyone.optim.lr < 1e-3
+    assert anyone.train.init_from == "workdirs/release" and anyone.optim.lr == 1e-4
+    assert anyone.data.augment.plain_fraction == 0.25  # the bundle's stage 2 (MODEL_CARD.md)
     assert anyone.loss.bone_prior == "data" and anyone.data.noise_2d.joint_profile == "uniform"
     # The rest of "anyone" is the release preset.
     release = _liftnet_config("release")
