@@ -250,15 +250,12 @@ def build_rows(
 
 def load_unseen(sources: list[tuple[str, str | None]], max_poses: int = 0):
     """(N, 17, 3) placed poses of every (npz, split) of `sources` (split None: all of that
-    file) and their (N,) motion labels ("" where a file has none)."""
-    poses, labels = [], []
-    for path, split in sources:
-        placed, pick = lifters.load_poses(path, split, max_poses)
-        mo = mocap.load_npz(path, split)
-        per_seq = mo.label if mo.label.size else np.full(mo.num_sequences, "")
-        poses.append(placed)
-        labels.append(per_seq[mo.seq_index][pick].astype(str))
-    return np.concatenate(poses), np.concatenate(labels)
+    file), their (N,) motion labels ("" where a file has none) and the (N,) index into
+    `sources` each came from."""
+    loaded = [lifters.load_labelled_poses(path, split, max_poses) for path, split in sources]
+    source = np.concatenate([np.full(len(p), i) for i, (p, _, _) in enumerate(loaded)])
+    poses = np.concatenate([p for p, _, _ in loaded])
+    return poses, np.concatenate([lab for _, _, lab in loaded]), source
 
 
 def reference_row(name: str) -> str:
@@ -353,13 +350,14 @@ def main(argv=None) -> dict:
     models = lifters.load_models(args.workdir, args.bundled)
     poses, _ = lifters.load_poses(args.data, args.split, args.max_poses)
     unseen, by_label = None, None
-    if args.unseen_split:  # the pooled rows: the split alone, as they always were
-        unseen, _ = lifters.load_poses(args.data, args.unseen_split, args.max_poses)
     sources = [(args.data, args.unseen_split)] if args.unseen_split else []
     sources += [(args.extra_unseen, None)] if args.extra_unseen else []
-    if args.by_label and sources:
-        labelled, labels = load_unseen(sources, args.max_poses)
-        by_label = {lab: labelled[labels == lab] for lab in sorted(set(labels) - {""})}
+    if sources:
+        held, labels, source = load_unseen(sources, args.max_poses)
+        if args.unseen_split:  # the pooled rows: the split alone, as they always were
+            unseen = held[source == 0]
+        if args.by_label:
+            by_label = {lab: held[labels == lab] for lab in sorted(set(labels) - {""})}
     rows = build_rows(poses, unseen, args.seed, args.noise_confidence, by_label)
     results = {
         "data": str(args.data),

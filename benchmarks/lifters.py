@@ -25,13 +25,20 @@ METRICS = ("pa_mpjpe", "n_mpjpe", "mpjpe")
 def load_poses(path: str, split: str, max_poses: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(N, 17, 3) placed world poses of the split (the mocap pipeline's placement) and the
     (N,) frame indices into the split they are (`max_poses` evenly spaced; 0: all)."""
+    return load_labelled_poses(path, split, max_poses)[:2]
+
+
+def load_labelled_poses(path: str, split: str | None, max_poses: int = 0):
+    """`load_poses` (split None: every sequence of the file) and the (N,) motion label of
+    each pose (the npz's per-sequence `label`, "" where it has none)."""
     mo = mocap.load_npz(path, split)
     placed = render.place_sequences(mo.poses, mo.seq_index, centre_xy=(0.0, 0.0), mode="range")
     n = placed.shape[0]
     pick = np.arange(n)
     if max_poses and max_poses < n:
         pick = np.linspace(0, n - 1, max_poses).round().astype(np.int64)
-    return placed[pick], pick
+    per_seq = mo.label if mo.label.size else np.full(mo.num_sequences, "")
+    return placed[pick], pick, per_seq[mo.seq_index][pick].astype(str)
 
 
 def noisy_ray_floor(row: dict) -> float:

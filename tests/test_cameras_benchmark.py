@@ -224,8 +224,9 @@ def test_bodies_per_label_holdout_and_rows(npz, tmp_path):
     assert bodies.label_holdout_names(str(npz)) == ()  # no labels: nothing
     dst = tmp_path / "held.npz"
     assert bodies.write_motion_holdout(str(labelled), str(dst), names=(*held, "ad_wave")) == 6
-    got, labels = bodies.load_unseen([(str(dst), "unseen"), (str(npz), None)])
+    got, labels, source = bodies.load_unseen([(str(dst), "unseen"), (str(npz), None)])
     assert labels.tolist() == ["sitting"] * 3 + ["gesture"] * 3 + [""] * 26  # unlabelled file
+    assert source.tolist() == [0] * 6 + [1] * 26
     got, labels = got[:6], labels[:6]
     by_label = {lab: got[labels == lab] for lab in ("gesture", "sitting")}
     rows = bodies.build_rows(got, got, unseen_by_label=by_label)
