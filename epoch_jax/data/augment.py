@@ -408,9 +408,9 @@ def check_configs(augment_cfg, proportions_cfg) -> None:
     a, b = augment_cfg, proportions_cfg
     if int(a["copies"]) < 1:
         raise ConfigError(f"config.data.augment.copies: expected >= 1, got {a['copies']}")
-    shares = ("angle_prob", "symmetric_prob", "posture_prob", "mirror_prob", "plain_fraction")
-    for name in shares:
-        value = a.get(name, 0.0)  # configs written before `plain_fraction`: 0
+    shares = {n: a[n] for n in ("angle_prob", "symmetric_prob", "posture_prob", "mirror_prob")}
+    shares["plain_fraction"] = a.get("plain_fraction", 0.0)  # configs written before it: 0
+    for name, value in shares.items():
         if not 0.0 <= float(value) <= 1.0:
             raise ConfigError(f"config.data.augment.{name}: expected in [0, 1], got {value}")
     if not 0.0 <= float(a["angle_max_deg"]) < 180.0:
