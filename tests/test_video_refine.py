@@ -210,13 +210,42 @@ def test_static_person_keeps_the_assumed_camera_before_any_search(clip):
     rng = np.random.default_rng(1)
     still = still + rng.normal(0, 2.0, still.shape).astype(np.float32)
     res = epoch_jax.refine_video(still[:, None], conf[:, None], SIZE, fps=FPS, estimate_focal=True)
-    # Feet that cover no ground decide it on the lift: no restarts are solved.
+    # Feet that cover no ground decide it on the lift: no restarts are solved. The roll is
+    # assumed; the pitch comes from the feet's depth below a phone's usual height.
     assert res.restarts == 1 and res.camera_from["focal"] == "assumed"
-    assert res.camera_from["pitch"] == res.camera_from["roll"] == "assumed"
+    assert res.camera_from["roll"] == "assumed" and res.camera_from["pitch"] == "prior"
     assert any("ground" in w and "focal" in w for w in res.warnings), res.warnings
+    assert sum("phone's usual height" in w and "pitch" in w for w in res.warnings) == 1
     assumed = camera.focal_from_fov(max(SIZE), video_refine.ASSUMED_FOV_DEG)
     np.testing.assert_allclose(res.focal_px, assumed, rtol=1e-5)
-    assert np.isfinite(res.pose_world).all()
+    # The spread of a prior's value is twice its posterior standard deviation: the feet only
+    # narrow the pitch prior's.
+    width = res.spread["pitch"]
+    assert 0.0 < width < 2 * video_refine.SIGMA_PRIOR_PITCH_DEG
+    assert res.determined["pitch"] == (width <= video_refine.DETERMINED["pitch"])
+    assert np.isfinite(res.pose_world).all() and abs(res.pitch_deg) < 30.0
+
+
+def test_pitch_from_the_feet_below_a_known_or_usual_camera_height(clip, monkeypatch):
+    """The truth's own feet (camera frame) under TRUE's camera, pitched 6 deg down: with the
+    height given the pitch is the one that puts that height under the feet; with the priors
+    it lies between level and the truth, nearer the truth where the prior's height is TRUE's."""
+    gt = clip["poses"][:10]  # a few frames: feet that cover no ground
+    lifted = np.asarray(camera.to_camera_frame(gt, _camera(gt)), np.float64)
+    roll = math.radians(TRUE["roll"])
+    pitch, height, sigma, sigma_h = video_refine.pitch_from_height([lifted], roll, TRUE["height"])
+    assert abs(math.degrees(pitch) - TRUE["pitch"]) < 0.5 and height == TRUE["height"]
+    assert math.degrees(sigma) < 0.5 and sigma_h == 0.0
+    monkeypatch.setattr(video_refine, "PRIOR_HEIGHT_MM", TRUE["height"])
+    pitch, height, sigma, sigma_h = video_refine.pitch_from_height([lifted], roll)
+    # ~4 m away, 300 mm of height is ~4 deg of pitch; the 10 deg pitch prior shrinks it ~15%.
+    assert 0.7 * TRUE["pitch"] < math.degrees(pitch) < TRUE["pitch"]
+    assert 2.0 < math.degrees(sigma) < video_refine.SIGMA_PRIOR_PITCH_DEG
+    assert abs(height - TRUE["height"]) < video_refine.SIGMA_PRIOR_HEIGHT_MM and sigma_h > 0
+    # The same feet seen from a camera pitched 12 deg further up (-6 deg): the other sign.
+    turn = np.asarray(camera.rot_z(roll) @ camera.rot_x(math.radians(-12.0)) @ camera.rot_z(-roll))
+    up_pitch = video_refine.pitch_from_height([lifted @ turn.T], roll, TRUE["height"])[0]
+    assert abs(math.degrees(up_pitch) + TRUE["pitch"]) < 0.5
 
 
 def test_the_focal_length_search_reports_its_restarts_and_spread(clip):

@@ -56,7 +56,8 @@ Outputs in DIR:
 Refined (the default; `--no_refine` gives the per-frame lifts: `epoch_jax.refine_video`,
 docs/video_refine.md): every track at once, one body per person (constant, left = right
 bones) in one static camera (pitch, roll and height found from the people, the focal length
-assumed) (`--fov`, `--pitch`, `--roll`, `--camera_height` fix those values,
+assumed; where the feet fix no floor tilt, the pitch from a phone's usual height above them)
+(`--fov`, `--pitch`, `--roll`, `--camera_height` fix those values,
 `--person_height=H[,H2,...]` mm the scale), smooth motion, feet on a flat floor. `pose_world`
 / `pose_camera` are then the refined poses (the world's floor at z = 0 under the people, the
 camera at (0, 0, height)), the camera fields the estimate's, and the files gain

@@ -114,6 +114,17 @@ SIGMA_UP_DEG = 10.0  # the pelvis-neck line's lean from the vertical (gravity: p
 # as a crooked horizon). A prior, for the clips whose people lean (bending, sport): their floor
 # alone rolled it by 13 deg on one benchmark clip.
 SIGMA_ROLL_DEG = 5.0
+# Where the feet do not fix the floor's tilt (they cover under MIN_GROUND_MM, or there is no
+# flat floor), the pitch is the most probable one given the feet's height below the camera
+# and these priors (`pitch_from_height`): a phone held to film by a standing adult, between
+# chest (~1.2 m) and eye height (~1.6 m), or on a tripod (the issue's phone-like cameras:
+# 1.0-1.8 m), and aimed at people within about 10 deg of level. At 5 m, 300 mm of height is
+# 3.4 deg of pitch: half the level assumption's error on the benchmark's tuning draw
+# (BENCHMARKS.md, "Video refinement").
+PRIOR_HEIGHT_MM = 1500.0
+SIGMA_PRIOR_HEIGHT_MM = 300.0
+SIGMA_PRIOR_PITCH_DEG = 10.0
+PITCH_GRID_DEG = 0.25  # the pitch's resolution in `pitch_from_height`'s search
 WEIGHTS = {
     "2d": 1.0,
     "lift": 1.0,
@@ -185,8 +196,9 @@ class RefinedVideo:
     LFoot on the floor); valid (T, P); refined (P,) bool (False: that person's per-frame
     lift); reprojection_px (T, P) mean 2D error of the detected joints.
     camera: the `Camera`; focal_px, fov_deg, pitch_deg, roll_deg, height_mm its values;
-    camera_from {name: "estimated" | "given" | "assumed"}; spread {name: the spread of the
-    equally good restarts, relative for the focal length, deg, mm}; determined {name: bool};
+    camera_from {name: "estimated" | "given" | "assumed" | "prior" (`pitch_from_height`)};
+    spread {name: the spread of the equally good restarts, relative for the focal length, deg,
+    mm; for a "prior" value twice its posterior standard deviation}; determined {name: bool};
     restarts: number of focal-length restarts tried (1: the focal length given or assumed);
     warnings: one line each; terms: the final loss terms.
     """
@@ -490,11 +502,51 @@ def initial_floor(lifts: list, pitch=None, roll=None, height=None):
         r_est = roll
     up = up_vector(p_est, r_est)
     if height is None:
-        below = np.concatenate([np.max(-(lp[:, list(FEET)] @ up), axis=-1) for lp in lifts])
-        height = float(np.percentile(below, 60.0)) + ANKLE_MM
+        height = float(floor_height(lifts, up[:, None])[0])
     if not (np.isfinite([p_est, r_est, height]).all() and height > 0):
         return None
     return p_est, r_est, float(height)
+
+
+def floor_height(lifts: list, ups: np.ndarray) -> np.ndarray:
+    """(G,) mm: the camera's height above the floor under the feet of `lifts` (each person's
+    (N, 17, 3) camera-frame frames) for each candidate up direction `ups` (3, G): the 60th
+    percentile of each frame's lower ankle below the camera, plus `ANKLE_MM` (at most one foot
+    is in the air at a time when walking)."""
+    feet = np.concatenate([np.asarray(lp, np.float64)[:, list(FEET)] for lp in lifts if len(lp)])
+    below = np.max(-(feet @ ups), axis=1)  # (N, G): the lower ankle's depth below the camera
+    return np.percentile(below, 60.0, axis=0) + ANKLE_MM
+
+
+def pitch_from_height(lifts: list, roll: float, height=None) -> tuple[float, ...]:
+    """(pitch rad, height mm, sigma rad, sigma mm): the most probable pitch where the feet do
+    not fix the floor's tilt, and the floor's height under it.
+
+    A camera pitched down sees the floor under feet at a given place as nearer to it: under
+    pitch p the feet of `lifts` (camera frame) lie `floor_height` below the camera, h(p),
+    which grows with the feet's distance times p. The pitch minimises
+    `((h(p) - h0) / sigma_h)^2 + (p / SIGMA_PRIOR_PITCH_DEG)^2` over a grid within
+    `MAX_FLOOR_TILT_DEG`: h0, sigma_h the phone's usual height (`PRIOR_HEIGHT_MM`,
+    `SIGMA_PRIOR_HEIGHT_MM`), or a given `height` (mm) within `SIGMA_FLOOR_MM`. `roll`
+    (rad) is held. sigma: the pitch's posterior standard deviation from the cost's curvature
+    at its minimum (how well the feet and the priors determine it), and the height's through
+    h(p)'s slope there (0 for a given height).
+    """
+    grid = np.radians(np.arange(-MAX_FLOOR_TILT_DEG, MAX_FLOOR_TILT_DEG + 1e-9, PITCH_GRID_DEG))
+    ups = np.stack([up_vector(g, roll) for g in grid], axis=1)
+    h = floor_height(lifts, ups)
+    h0, sigma_h = (
+        (PRIOR_HEIGHT_MM, SIGMA_PRIOR_HEIGHT_MM) if height is None else (height, SIGMA_FLOOR_MM)
+    )
+    cost = ((h - h0) / sigma_h) ** 2 + (grid / math.radians(SIGMA_PRIOR_PITCH_DEG)) ** 2
+    k = int(np.clip(np.argmin(cost), 1, len(grid) - 2))
+    step = grid[1] - grid[0]
+    curvature = (cost[k + 1] - 2 * cost[k] + cost[k - 1]) / step**2  # d2 cost / dp2 = 2 / sigma^2
+    sigma = math.sqrt(2.0 / curvature) if curvature > 0 else float("inf")
+    if height is not None:
+        return float(grid[k]), float(height), sigma, 0.0
+    slope = (h[k + 1] - h[k - 1]) / (2 * step)  # mm per rad: the height moves with the pitch
+    return float(grid[k]), float(h[k]), sigma, abs(float(slope)) * sigma
 
 
 def ground_covered(lifts: list, plane) -> float:
@@ -721,6 +773,7 @@ def _refine(
     run on every frame where the restarts did not give it: one solve unless the focal length
     is searched."""
     free = [k for k in fixed if not fixed[k]]
+    fixed_height = fixed["height"]
     held, why, no_floor = [], "", False
     f0 = assumed["focal"] if fixed["focal"] else camera.focal_from_fov(max(size), restart_fov[0])
     # On every clip, a given camera too: knowing the camera does not make the floor flat, and
@@ -753,6 +806,18 @@ def _refine(
             no_floor = True
             weights = dict(WEIGHTS, **(weights or {}), floor=0.0)
             why += "; under the given camera height no floor terms: still feet held in place"
+    prior = {}
+    if "pitch" in held:
+        # The feet fix no tilt here, but their depth below the camera under a phone's usual
+        # height (or the given one) still tells the pitch, if roughly: better than level.
+        pitch, floor_h, sigma_p, sigma_h = _prior_pitch(
+            params, x2d, valid, size, f0, assumed, fixed
+        )
+        assumed = dict(assumed, pitch=pitch)
+        prior["pitch"] = (math.degrees(pitch), 2.0 * math.degrees(sigma_p))
+        if "height" in held:  # no flat floor: the floor under the lower feet
+            assumed["height"] = floor_h
+            prior["height"] = (floor_h, 2.0 * sigma_h)
     fixed = dict(fixed, **dict.fromkeys(held, True))
     focal_starts = (
         [assumed["focal"]]
@@ -782,13 +847,10 @@ def _refine(
     held = [*held, *undetermined]
     out["held"] = set(held)
     if held:
-        warnings.append(
-            f"camera: the clip does not determine the {', '.join(held)} ({why}): "
-            "keeping the assumed value" + ("s" if len(held) > 1 else "")
-        )
+        warnings.append(_held_line(held, why, prior, fixed_height))
     out["restarts"] = len(focal_starts)
     if not undetermined and stride == 1:
-        return out
+        return _with_prior(out, prior)
     fixed2 = dict(fixed, **dict.fromkeys([*undetermined, "focal"], True))
     focal = assumed["focal"] if fixed["focal"] or "focal" in undetermined else out["focal"]
     spread, determined = dict(out["spread"]), dict(out["determined"])
@@ -803,7 +865,54 @@ def _refine(
     )  # fmt: skip
     final.update(spread=spread, determined=determined, held=set(held), no_floor=no_floor)
     final["restarts"] = len(focal_starts)  # the search's, not the final run's one
-    return final
+    return _with_prior(final, prior)
+
+
+def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed):
+    """`pitch_from_height` on the clip's lift, lifted again under each pitch found (`RELIFT`
+    times, as `_floor_lift`: LiftNet's people stand upright in the camera it is given)."""
+    P = x2d.shape[1]
+    roll, pitch = assumed["roll"], assumed["pitch"]
+    height = assumed["height"] if fixed["height"] else None
+    for _ in range(RELIFT + 1):
+        cam = make_camera(size, f0, math.degrees(pitch), math.degrees(roll), ASSUMED_HEIGHT_MM)
+        lift = _lift(params, x2d, valid, cam)
+        found = pitch_from_height([lift[valid[:, p], p] for p in range(P)], roll, height)
+        pitch = found[0]
+    return found
+
+
+def _held_line(held, why, prior, height_given) -> str:
+    """The one warning line of the camera values the clip does not determine."""
+    line = f"camera: the clip does not determine the {', '.join(held)} ({why})"
+    kept = [k for k in held if k not in prior]
+    if prior:
+        below = (
+            "the given camera height"
+            if height_given
+            else f"a phone's usual height ({PRIOR_HEIGHT_MM / 1000:.1f} +- "
+            f"{SIGMA_PRIOR_HEIGHT_MM / 1000:.1f} m)"
+        )
+        pitch, width = prior["pitch"]
+        line += (
+            f": the {' and '.join(prior)} from the feet's depth below {below}, pitch "
+            f"{pitch:.1f} +- {width / 2:.1f} deg"
+        )
+    if kept:
+        line += ("; " if prior else ": ") + "keeping the assumed value" + "s" * (len(kept) > 1)
+        if prior:
+            line += " of the " + ", ".join(kept)
+    return line
+
+
+def _with_prior(out: dict, prior: dict) -> dict:
+    """The values from the priors (`pitch_from_height`) with their spread (twice their
+    posterior standard deviation) and whether that is within `DETERMINED`."""
+    out["prior"] = set(prior)
+    for k, (_, width) in prior.items():
+        out["spread"][k] = width
+        out["determined"][k] = bool(width <= DETERMINED[k])
+    return out
 
 
 def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False):
@@ -1056,8 +1165,15 @@ def _assemble(result, people, x2d, valid, size, params, assumed, given, warnings
     else:
         held, spread, terms = result["held"], result["spread"], result["terms"]
         determined, restarts = result["determined"], result["restarts"]
+    prior = set() if result is None else result.get("prior", set())
     camera_from = {
-        k: "given" if given[_GIVEN_NAME[k]] is not None else "assumed" if k in held else "estimated"
+        k: "given"
+        if given[_GIVEN_NAME[k]] is not None
+        else "prior"
+        if k in prior
+        else "assumed"
+        if k in held
+        else "estimated"
         for k in DETERMINED
     }
     cam = make_camera(size, focal, math.degrees(pitch), math.degrees(roll), height)
