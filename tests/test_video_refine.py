@@ -395,3 +395,34 @@ def test_a_given_height_over_an_assumed_tilt_is_refined_without_floor_terms(clip
     assert res.refined[0] and res.camera_from["height"] == "given"
     feet = res.pose_world[:, 0, list(video_refine.FEET)]
     assert np.linalg.norm(np.diff(feet, axis=0), axis=-1).mean() < 5.0
+
+
+def test_someone_bending_in_place_is_not_pulled_upright(clip):
+    """The upright term is for people who walk a flat floor: a person bent 40 deg forward,
+    feet still (no ground covered), keeps more of the lift's bend without it than with it."""
+    pose = clip["poses"][:1].copy()
+    upper = [skeleton.SPINE, skeleton.THORAX, *range(skeleton.THORAX + 1, 17)]
+    side = pose[0, 1] - pose[0, 4]  # RHip - LHip, horizontal: the bend's axis
+    side[2] = 0.0
+    side /= np.linalg.norm(side)
+    k = np.array([[0, -side[2], side[1]], [side[2], 0, -side[0]], [-side[1], side[0], 0]])
+    a = math.radians(40.0)  # Rodrigues: a turn by a about `side`
+    turn = np.eye(3) + math.sin(a) * k + (1 - math.cos(a)) * (k @ k)
+    root = pose[0, skeleton.ROOT]
+    pose[0, upper] = (pose[0, upper] - root) @ turn.T + root
+    seq = np.repeat(pose, len(clip["poses"]), 0)
+    x2d = np.asarray(camera.project(seq, _camera(clip["poses"])), np.float32)
+    x2d = x2d + np.random.default_rng(0).normal(0, 2.0, x2d.shape).astype(np.float32)
+    conf = np.full(x2d.shape[:2], 0.9, np.float32)
+
+    def lean(world):
+        s = world[:, skeleton.THORAX] - world[:, skeleton.ROOT]
+        return float(np.degrees(np.arccos(s[:, 2] / np.linalg.norm(s, axis=-1))).mean())
+
+    bent = lean(seq)
+    off = epoch_jax.refine_video(x2d[:, None], conf[:, None], SIZE, fps=FPS, **GIVEN)
+    on = epoch_jax.refine_video(
+        x2d[:, None], conf[:, None], SIZE, fps=FPS, weights={"upright": 0.3}, **GIVEN
+    )
+    assert abs(bent - 40.0) < 1.0
+    assert lean(on.pose_world[:, 0]) + 2.0 < lean(off.pose_world[:, 0]) < bent

@@ -22,9 +22,10 @@ lifts. Unknowns and terms (docs/video_refine.md argues each):
 - terms: Geman-McClure 2D reprojection weighted by confidence (filled joints x `FILLED_WEIGHT`);
   the bone directions near LiftNet's (it resolves depth); Charbonnier acceleration; joint
   limits (a knee or elbow that folds the wrong way, `losses.limb_fold`) and an upright spine
-  (gravity); the floor: a foot in contact is at ankle height above it and does not slide; no
-  foot below the floor. Contacts come first from the lift under the initial floor
-  (`initial_contacts`), then, halfway through the steps, from the refined 3D.
+  (gravity; for people who walk a flat floor only); the floor: a foot in contact is at
+  ankle height above it and does not slide; no foot below the floor. Contacts come first
+  from the lift under the initial floor (`initial_contacts`), then, halfway through the
+  steps, from the refined 3D.
 
 The camera: the initial floor from the lifted ankles and spines (`initial_floor`), the lift
 redone under its pitch and roll (`RELIFT` times: LiftNet's people stand upright in the world
@@ -781,10 +782,15 @@ def _refine(
     lift, plane, floor_spread, coverage = _floor_lift(
         params, x2d, valid, size, f0, assumed, fixed, checks=True
     )
+    if floor_spread > FLAT_FLOOR_MM or coverage < MIN_GROUND_MM:
+        # People who climb, sit on things or stay in place (bending, washing) need not hold
+        # their spine upright: the term bent them (BENCHMARKS.md, "Video refinement"). It
+        # stays for people who walk a flat floor, unless the caller's weights set it.
+        weights = {**WEIGHTS, "upright": 0.0, **(weights or {})}
     if floor_spread > FLAT_FLOOR_MM:
         # No flat floor under the people: its terms would bend them; the camera is assumed.
         held, no_floor = free, True
-        weights = dict(WEIGHTS, **(weights or {}), floor=0.0)
+        weights = {**WEIGHTS, **(weights or {}), "floor": 0.0}
         why = (
             f"the lower foot's height varies by {floor_spread:.0f} mm (over "
             f"{FLAT_FLOOR_MM:.0f}): no flat floor, still feet held in place"
@@ -804,7 +810,7 @@ def _refine(
             # of pitch is 260 mm at 5 m): no contacts, and the clip was refused as a moving
             # camera. An estimated height follows the feet; a given one cannot.
             no_floor = True
-            weights = dict(WEIGHTS, **(weights or {}), floor=0.0)
+            weights = {**WEIGHTS, **(weights or {}), "floor": 0.0}
             why += "; under the given camera height no floor terms: still feet held in place"
     prior = {}
     if "pitch" in held:
