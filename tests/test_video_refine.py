@@ -235,7 +235,8 @@ def test_pitch_from_the_feet_below_a_known_or_usual_camera_height(clip, monkeypa
     roll = math.radians(TRUE["roll"])
     pitch, height, sigma, sigma_h = video_refine.pitch_from_height([lifted], roll, TRUE["height"])
     assert abs(math.degrees(pitch) - TRUE["pitch"]) < 0.5 and height == TRUE["height"]
-    assert math.degrees(sigma) < 0.5 and sigma_h == 0.0
+    # 100 mm of feet depth error is ~1 deg of pitch 4-7 m away.
+    assert 0.5 < math.degrees(sigma) < 2.0 and sigma_h == 0.0
     monkeypatch.setattr(video_refine, "PRIOR_HEIGHT_MM", TRUE["height"])
     pitch, height, sigma, sigma_h = video_refine.pitch_from_height([lifted], roll)
     # ~4 m away, 300 mm of height is ~4 deg of pitch; the 10 deg pitch prior shrinks it ~15%.
@@ -395,6 +396,9 @@ def test_a_given_height_over_an_assumed_tilt_is_refined_without_floor_terms(clip
     assert res.refined[0] and res.camera_from["height"] == "given"
     feet = res.pose_world[:, 0, list(video_refine.FEET)]
     assert np.linalg.norm(np.diff(feet, axis=0), axis=-1).mean() < 5.0
+    # The pitch from the feet's depth below the given height: within the 3 deg.
+    assert res.camera_from["pitch"] == "prior" and abs(res.pitch_deg - TRUE["pitch"]) <= 3.0
+    assert res.determined["pitch"] == (res.spread["pitch"] <= video_refine.DETERMINED["pitch"])
 
 
 def test_someone_bending_in_place_is_not_pulled_upright(clip):

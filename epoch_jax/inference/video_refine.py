@@ -126,6 +126,10 @@ PRIOR_HEIGHT_MM = 1500.0
 SIGMA_PRIOR_HEIGHT_MM = 300.0
 SIGMA_PRIOR_PITCH_DEG = 10.0
 PITCH_GRID_DEG = 0.25  # the pitch's resolution in `pitch_from_height`'s search
+# With the camera height given, what is left is the lifted feet's depth: at the true pitch
+# the floor under them was a median 69 mm off the true height on the tuning draw of
+# `benchmarks/video.py` (the twin's lifts; 330 and 1,000 mm on two unseen seated windows).
+SIGMA_FEET_HEIGHT_MM = 100.0
 WEIGHTS = {
     "2d": 1.0,
     "lift": 1.0,
@@ -528,7 +532,7 @@ def pitch_from_height(lifts: list, roll: float, height=None) -> tuple[float, ...
     which grows with the feet's distance times p. The pitch minimises
     `((h(p) - h0) / sigma_h)^2 + (p / SIGMA_PRIOR_PITCH_DEG)^2` over a grid within
     `MAX_FLOOR_TILT_DEG`: h0, sigma_h the phone's usual height (`PRIOR_HEIGHT_MM`,
-    `SIGMA_PRIOR_HEIGHT_MM`), or a given `height` (mm) within `SIGMA_FLOOR_MM`. `roll`
+    `SIGMA_PRIOR_HEIGHT_MM`), or a given `height` (mm) within `SIGMA_FEET_HEIGHT_MM`. `roll`
     (rad) is held. sigma: the pitch's posterior standard deviation from the cost's curvature
     at its minimum (how well the feet and the priors determine it), and the height's through
     h(p)'s slope there (0 for a given height).
@@ -537,7 +541,9 @@ def pitch_from_height(lifts: list, roll: float, height=None) -> tuple[float, ...
     ups = np.stack([up_vector(g, roll) for g in grid], axis=1)
     h = floor_height(lifts, ups)
     h0, sigma_h = (
-        (PRIOR_HEIGHT_MM, SIGMA_PRIOR_HEIGHT_MM) if height is None else (height, SIGMA_FLOOR_MM)
+        (PRIOR_HEIGHT_MM, SIGMA_PRIOR_HEIGHT_MM)
+        if height is None
+        else (height, SIGMA_FEET_HEIGHT_MM)
     )
     cost = ((h - h0) / sigma_h) ** 2 + (grid / math.radians(SIGMA_PRIOR_PITCH_DEG)) ** 2
     k = int(np.clip(np.argmin(cost), 1, len(grid) - 2))
