@@ -290,6 +290,8 @@ def _tiny_config(model: str) -> ml_collections.ConfigDict:
     return config
 
 
+# The tiny RegNet has no encoder weights (its loud random-init warning is tested elsewhere).
+@pytest.mark.filterwarnings("ignore::epoch_jax.models.resnet.RandomInitWarning")
 @pytest.mark.parametrize("model", ["liftnet", "regnet"])
 def test_sharded_model_step_equals_the_single_device_step(model):
     """LiftNet (the cycle, one random rotation per pose) and RegNet (ResNet BatchNorm, RLE):
