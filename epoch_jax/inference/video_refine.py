@@ -38,7 +38,9 @@ A clip that does not determine the rest (shorter than `MIN_CAMERA_FRAMES`, feet 
 less than `MIN_GROUND_MM` of ground, a spread beyond `DETERMINED`, no flat floor: the lower
 ankle's height spread beyond `FLAT_FLOOR_MM`, then without the floor terms) keeps the
 assumption for that value (`ASSUMED_FOV_DEG` across the long side, level,
-`ASSUMED_HEIGHT_MM`) and says so in one line (`RefinedVideo.warnings`). Values given by the
+`ASSUMED_HEIGHT_MM`) and says so in one line (`RefinedVideo.warnings`); where the feet fix no
+floor tilt the pitch (and, without a flat floor, the height) comes instead from the feet's
+depth below a phone's usual height (`pitch_from_height`). Values given by the
 user stay fixed. A camera that moves is refused (`MIN_CONTACT_SHARE`: no foot then stands
 still in the static camera's world): the per-frame lifts with a warning.
 
