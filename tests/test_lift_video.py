@@ -534,3 +534,18 @@ def test_refine_writes_the_refined_motion_and_its_camera(liftnet_run, files, tmp
     record = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in poses.json"))
     assert record["camera_estimate"]["from"]["focal"] == "assumed"  # 8 frames: too short
     assert "camera:" in capsys.readouterr().err and (tmp_path / "person.bvh").is_file()
+
+
+def test_a_failure_in_the_video_process_is_one_line(liftnet_run, files, tmp_path, capfd):
+    """The skeleton video is drawn in a second process (`runtime.worker`) while this one writes
+    the other files: its failure (here ffmpeg cannot write over a folder) ends the command as
+    in one process, one line and exit 1, the other files written."""
+    (tmp_path / "skeleton.mp4").mkdir()
+    argv = [files["coco"], f"--out={tmp_path}", "--image_size=64,48", "--bvh"]
+    with pytest.raises(SystemExit) as info:
+        _run(liftnet_run, *argv)
+    assert info.value.code == cli.EXIT_RUNTIME
+    err = capfd.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"failed: RunFailure: {tmp_path / 'skeleton.mp4'}: ffmpeg could not write" in err
+    assert (tmp_path / "poses.json").is_file() and (tmp_path / "person.bvh").is_file()

@@ -94,6 +94,7 @@ written paths under "outputs".
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -107,10 +108,14 @@ from epoch_jax.drawing import skeleton_video
 from epoch_jax.geometry import keypoints, skeleton
 from epoch_jax.inference import in_the_wild, video_people, video_refine
 from epoch_jax.motion import animation, motion_files, tracking
-from epoch_jax.runtime import arguments, cli, compile_cache
+from epoch_jax.runtime import arguments, cli, compile_cache, worker
 
 PROG = "python -m epoch_jax.apps.lift_video"
 DEFAULT_FPS = 30.0
+# What the video process imports while this one reads and refines (`runtime.worker`).
+VIDEO_MODULES = ("epoch_jax.drawing.skeleton_video", "epoch_jax.data.video_files", "tqdm")
+# The fields of a track's result that `skeleton_video.render` reads.
+VIDEO_KEYS = ("image_size", "valid", "x2d", "pose_world", "filled")
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -239,7 +244,19 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
 
 # ----------------------------------------------------------------------------- main
 def run(args) -> dict:
+    """The command (module docstring). The skeleton videos are drawn in a second process
+    (`runtime.worker`, started first so that its imports overlap the reading and the
+    refinement) while this one writes the other files: drawing and encoding fill both cores,
+    and this process's files would otherwise leave one idle."""
     out = in_the_wild.check_out_dir(args.out)
+    with contextlib.ExitStack() as stack:
+        videos = None
+        if not args.no_video:
+            videos = stack.enter_context(worker.Worker(VIDEO_MODULES, name="skeleton video"))
+        return _run(args, out, videos)
+
+
+def _run(args, out: Path, videos: worker.Worker | None) -> dict:
     kp_path = Path(args.keypoints)
     kind, data = in_the_wild.read_keypoints(kp_path)
     video = VideoInfo(Path(args.video)) if args.video else None
@@ -296,11 +313,17 @@ def run(args) -> dict:
     context = {
         "kp_path": kp_path, "kind": kind, "ids": ids, "size": size, "fps": fps, "cam": cam,
         "params": params, "meta": meta, "video": video, "out": out, "refined": refined,
+        "videos": videos,
     }  # fmt: skip
     summaries = {}
     for name, h36m, valid, person, score in lifts:
         prefix = "" if args.person != "all" else f"{name}_"
         summaries[name] = _lift_track(args, context, name, prefix, h36m, valid, person, score)
+    for summary in summaries.values():  # each video in turn, then the track's line
+        if videos is not None:
+            videos.result()
+        outputs = summary["outputs"]
+        print(f"wrote {', '.join(outputs.values())} ({summary['num_valid']} of {T} frames)")
     if args.person != "all":
         return summaries["person"]
     tracks_path = out / "tracks.json"
@@ -433,6 +456,12 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
                 result[f"camera_{key}"] = np.float64(value)
     npz_path = out / f"{prefix}poses.npz"
     json_path, mp4_path = out / f"{prefix}poses.json", out / f"{prefix}skeleton.mp4"
+    if not args.no_video:  # drawn in the video process while this one writes the rest
+        axes = skeleton_video.view_axes(cam)
+        video_result = {key: result[key] for key in VIDEO_KEYS}
+        ctx["videos"].submit(
+            skeleton_video.render_file, mp4_path, video_result, axes, ctx["video"], fps
+        )
     np.savez(npz_path, **result)
 
     def per_frame(a):
@@ -471,11 +500,6 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
     _summary_figure(fig_path, world, valid, h36m, cam, fps)
     outputs = {"npz": str(npz_path), "json": str(json_path), "figure": str(fig_path)}
     if not args.no_video:
-        video = ctx["video"]
-        with tqdm(total=T, desc="rendering", unit="frame", disable=None) as bar:
-            skeleton_video.render(
-                mp4_path, result, cam, video.frames() if video else None, fps, bar.update
-            )
         outputs["mp4"] = str(mp4_path)
     if args.bvh or args.glb:
         anim = None
@@ -489,8 +513,6 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
             glb_path = out / f"{name}.glb"
             motion_files.to_glb(glb_path, world, valid, fps=fps, anim=anim)
             outputs["glb"] = str(glb_path)
-    written = ", ".join(outputs.values())
-    print(f"wrote {written} ({int(valid.sum())} of {T} frames)")
     return {"num_frames": T, "num_valid": int(valid.sum()), "outputs": outputs}
 
 

@@ -23,13 +23,16 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from epoch_jax.geometry import skeleton
-from epoch_jax.geometry.camera import Camera
 from epoch_jax.runtime import errors
+
+if TYPE_CHECKING:  # for annotations only: `lift_video`'s video process imports no JAX
+    from epoch_jax.geometry.camera import Camera
 
 # The video's height at most: a preview whose 10,000 frames encode in seconds on two cores
 # (a 1080p frame and its panels at 1080 px made 4,080 x 1,080 frames, 193 s for 10,000).
@@ -84,11 +87,21 @@ def _colors():
     return [_LEFT if c in left else _RIGHT if c in right else _CENTER for c, _ in skeleton.BONES]
 
 
+def pixels(uv: np.ndarray) -> np.ndarray:
+    """(..., 2) float px -> (..., 2) int32 px: rounded, NaN and far-off points at +-1e4 px
+    (outside any frame; OpenCV's coordinates must be integers)."""
+    return np.round(np.nan_to_num(uv, nan=-1e4).clip(-1e4, 1e4)).astype(np.int32)
+
+
 def draw_skeleton(canvas: np.ndarray, uv: np.ndarray, filled: np.ndarray, thick: int) -> None:
     """Bones (cv2.line) and joints of one (17, 2) pose on a BGR canvas, in place; filled-in
     joints as hollow orange circles."""
-    pts = np.round(np.nan_to_num(uv, nan=-1e4).clip(-1e4, 1e4)).astype(np.int32).tolist()
-    for (c, p), color in zip(skeleton.BONES, _colors()):
+    _draw_points(canvas, pixels(uv).tolist(), np.asarray(filled).tolist(), thick, _colors())
+
+
+def _draw_points(canvas: np.ndarray, pts: list, filled: list, thick: int, colors: list) -> None:
+    """`draw_skeleton` of (17, 2) int px as lists, `colors` per bone (`_colors`)."""
+    for (c, p), color in zip(skeleton.BONES, colors):
         cv2.line(canvas, pts[p], pts[c], color, thick, cv2.LINE_AA)
     r = thick + 1
     for j, pt in enumerate(pts):
@@ -113,13 +126,24 @@ def _label(img: np.ndarray, text: str, color=(0, 0, 0)) -> None:
     cv2.putText(img, text, (3, int(12 * font / 0.4)), cv2.FONT_HERSHEY_SIMPLEX, font, color, 1)
 
 
+def panel_uv(pose_world, axis: np.ndarray, size: int) -> np.ndarray:
+    """(..., 17, 3) world poses -> (..., 17, 2) px of `draw_panel`'s view on a (size, size)
+    square: horizontal `axis`, z up, pelvis-centred, `PANEL_SPAN_MM` tall."""
+    pose = np.asarray(pose_world, np.float64)
+    rel = pose - pose[..., skeleton.ROOT : skeleton.ROOT + 1, :]
+    return np.stack([rel @ axis, -rel[..., 2]], axis=-1) * (size / PANEL_SPAN_MM) + size / 2.0
+
+
+def panel_thickness(size: int) -> int:
+    """The bones' thickness in px on a `size` px panel."""
+    return max(1, round(size / 160))
+
+
 def draw_panel(img: np.ndarray, pose_world, filled, axis: np.ndarray) -> None:
     """An orthographic view of a (17, 3) world pose on a square (size, size, 3) BGR view,
     in place: horizontal `axis`, z up, pelvis-centred, `PANEL_SPAN_MM` tall."""
     size = img.shape[0]
-    rel = np.asarray(pose_world, np.float64) - pose_world[skeleton.ROOT]
-    uv = np.stack([rel @ axis, -rel[:, 2]], axis=-1) * (size / PANEL_SPAN_MM) + size / 2.0
-    draw_skeleton(img, uv, filled, max(1, round(size / 160)))
+    draw_skeleton(img, panel_uv(pose_world, axis, size), filled, panel_thickness(size))
 
 
 def panel(pose_world, filled, axis: np.ndarray, size: int, label: str) -> np.ndarray:
@@ -202,10 +226,27 @@ def render(
     writes it (`image_size`, `valid` (T,), `x2d` (T, 17, 2) px, `pose_world` (T, 17, 3) mm,
     `filled` (T, 17)); `frames` the video's BGR frames, or None for a blank canvas.
     `progress(1)` after each frame. Returns the layout."""
+    return render_axes(path, result, view_axes(cam), frames, fps, progress)
+
+
+def render_file(path: Path, result: dict, axes, video, fps: float) -> Layout:
+    """`render` with the camera's `view_axes` given and a progress bar on stderr; `video`:
+    None (a blank canvas) or an object whose `frames()` yields the video's BGR frames
+    (`data.video_files.VideoInfo`). What `lift_video` runs in its video process: the
+    arguments pickle without JAX."""
+    from tqdm import tqdm  # on use: the bar of this process only
+
+    frames = video.frames() if video is not None else None
+    with tqdm(total=len(result["valid"]), desc="rendering", unit="frame", disable=None) as bar:
+        return render_axes(path, result, axes, frames, fps, bar.update)
+
+
+def render_axes(path: Path, result: dict, axes, frames, fps: float, progress) -> Layout:
+    """`render` with the camera's (right, forward) `view_axes` in place of the camera."""
     lay = layout(result["image_size"])
     (iw, ih), P, (W, H) = lay.image, lay.panel, lay.size
-    right, forward = view_axes(cam)
-    thick = max(1, round(ih / 240))
+    right, forward = axes
+    thick, panel_thick, colors = max(1, round(ih / 240)), panel_thickness(P), _colors()
     # The background with the panels' labels, copied into the frame buffer each frame.
     template = np.full((H, W, 3), CANVAS, np.uint8)
     _label(template[:, iw : iw + P], "3D front")
@@ -214,24 +255,33 @@ def render(
     _label(blank[:ih, :iw], "no person", (0, 0, 255))
     buf = np.empty_like(template)
     source = iter(frames) if frames is not None else None
-    valid, x2d, world, filled = result["valid"], result["x2d"], result["pose_world"], None
+    valid = np.asarray(result["valid"], bool)
+    # Every frame's pixels at once, as lists (numpy's per-call cost was a third of the
+    # drawing): the same numbers `draw_skeleton` / `draw_panel` round one frame at a time.
+    ok_rows = np.flatnonzero(valid)
+    world = np.asarray(result["pose_world"])[ok_rows]
+    image_px = pixels(np.asarray(result["x2d"])[ok_rows] * lay.scale).tolist()
+    front_px = pixels(panel_uv(world, right, P)).tolist()
+    side_px = pixels(panel_uv(world, forward, P)).tolist()
+    filled = np.asarray(result["filled"], bool)[ok_rows].tolist()
+    row = dict(zip(ok_rows.tolist(), range(len(ok_rows))))
+    front, side = buf[:P, iw : iw + P], buf[:P, iw + P : iw + 2 * P]
     with open_writer(path, lay.size, fps) as write:
         for t in range(len(valid)):
-            ok = bool(valid[t])
-            np.copyto(buf, template if ok else blank)
+            k = row.get(t)
+            np.copyto(buf, template if k is not None else blank)
             image = buf[:ih, :iw]
             if source is not None:
                 frame = next(source)
                 if frame.shape[:2] != (ih, iw):
                     frame = cv2.resize(frame, (iw, ih), interpolation=cv2.INTER_AREA)
                 image[:] = frame
-                if not ok:
+                if k is None:
                     _label(image, "no person", (0, 0, 255))
-            if ok:
-                filled = result["filled"][t]
-                draw_skeleton(image, x2d[t] * lay.scale, filled, thick)
-                draw_panel(buf[:P, iw : iw + P], world[t], filled, right)
-                draw_panel(buf[:P, iw + P : iw + 2 * P], world[t], filled, forward)
+            if k is not None:
+                _draw_points(image, image_px[k], filled[k], thick, colors)
+                _draw_points(front, front_px[k], filled[k], panel_thick, colors)
+                _draw_points(side, side_px[k], filled[k], panel_thick, colors)
             write(buf)
             progress(1)
     return lay
