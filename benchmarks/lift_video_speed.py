@@ -1,7 +1,7 @@
 """How long `lift_video` takes end to end on long clips, and how big its skeleton video is.
 
     python benchmarks/lift_video_speed.py [--frames=300,3000,10000] [--no_video] [--per_frame]
-        [--baseline=/path/to/another/checkout] [--profile=DIR] [--npz=PATH]
+        [--baseline=/path/to/another/checkout] [--rounds=N] [--profile=DIR] [--npz=PATH]
         [--compile_cache=cold|warm|off]
 
 A COCO keypoint results file of `--frames` frames (the dev mocap, ../shared/data, or `--npz`,
@@ -16,13 +16,15 @@ its children (ffmpeg), which a shared machine's load changes less. `--no_video` 
 without the skeleton video, `--per_frame` the runs with `--no_refine` (the refinement is on
 by default). `--baseline=CHECKOUT` runs the same command with that
 checkout's package first (PYTHONPATH), so that before and after are measured side by side
-on the same machine.
+on the same machine; `--rounds=N` repeats the whole list N times (before, after, before, ...).
 `--compile_cache`: each run starts with an empty compilation cache (`cold`, the default: a
 first run), after an untimed run of the same command (`warm`: any later run on a clip of
-that length), or without one (`off`); a baseline without the cache ignores it.
+that length; with `--rounds`, that untimed run only in the first round), or without one
+(`off`); a baseline without the cache ignores it.
 `--profile=DIR` runs each command under cProfile and writes DIR/<label>_<frames>.txt (the
 30 costliest functions by cumulative time). Prints one JSON line per run: label, frames,
-video (on/off), seconds, the mp4's bytes, bytes per frame and the mp4's frame size.
+video (on/off), seconds, the mp4's bytes, bytes per frame, the mp4's frame size and the
+load average (1 min) at the run's end.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import json
 import os
 import pstats
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -99,7 +102,9 @@ def run_one(
     env["EPOCH_JAX_COMPILE_CACHE"] = (
         "off" if cache == "off" else str(out.parent / f"xla_{out.name}")
     )
-    if cache == "warm":
+    if cache == "cold":  # empty, also in a later round
+        shutil.rmtree(env["EPOCH_JAX_COMPILE_CACHE"], ignore_errors=True)
+    if cache == "warm" and not Path(env["EPOCH_JAX_COMPILE_CACHE"]).exists():  # once per folder
         subprocess.run([sys.executable, "-m", "epoch_jax.apps.lift_video", *argv],
                        cwd=package_root, env=env, capture_output=True, check=True)  # fmt: skip
     t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -131,6 +136,9 @@ def main(argv=None) -> list[dict]:
         "--per_frame", action="store_true", help="also run with --no_refine (and --no_video)"
     )
     parser.add_argument("--baseline", default=None, help="another checkout, run first")
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="run the commands this many times, alternating"
+    )
     parser.add_argument("--profile", default=None, help="a folder for cProfile reports")
     parser.add_argument("--npz", default=str(DEV_NPZ), help="H36M-17 mocap npz (poses)")
     parser.add_argument(
@@ -153,11 +161,14 @@ def main(argv=None) -> list[dict]:
                 runs += [("after", REPO, False, False)] if args.no_video else []
             if args.baseline:
                 runs.insert(0, ("before", Path(args.baseline).resolve(), True, True))
-            for label, root, video, refine in runs:
-                out = Path(tmp) / f"out_{label}_{n}_{video}_{refine}"
-                row = run_one(label, root, kp, n, video, out, profile, refine, args.compile_cache)
-                print(json.dumps(row), flush=True)
-                rows.append(row)
+            for _ in range(args.rounds):
+                for label, root, video, refine in runs:
+                    out = Path(tmp) / f"out_{label}_{n}_{video}_{refine}"
+                    cache = args.compile_cache
+                    row = run_one(label, root, kp, n, video, out, profile, refine, cache)
+                    row["load"] = round(os.getloadavg()[0], 2)
+                    print(json.dumps(row), flush=True)
+                    rows.append(row)
     return rows
 
 
