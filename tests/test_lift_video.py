@@ -549,3 +549,49 @@ def test_a_failure_in_the_video_process_is_one_line(liftnet_run, files, tmp_path
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert f"failed: RunFailure: {tmp_path / 'skeleton.mp4'}: ffmpeg could not write" in err
     assert (tmp_path / "poses.json").is_file() and (tmp_path / "person.bvh").is_file()
+
+
+def test_the_incremental_conversion_gives_the_whole_frames_bytes(monkeypatch):
+    """`skeleton_video` converts to I420 only where the last frame and this one drew
+    (`IncrementalI420`): the frames ffmpeg gets are byte for byte those of a whole copy and
+    conversion per frame, on a blank canvas and over a video's frames, through frames without
+    a person, a joint at NaN, a pose far outside, filled-in joints."""
+    import contextlib
+
+    from epoch_jax.drawing import skeleton_video
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (96, 200, 3), np.uint8)
+    yuv = skeleton_video.IncrementalI420(img)
+    img[10:50, 3:77] = rng.integers(0, 256, (40, 74, 3), np.uint8)
+    img[61:90, 150:200] = 7
+    yuv.update([(3, 10, 77, 50), (151, 61, 200, 90), (-5, -5, 0, 0)])
+    np.testing.assert_array_equal(yuv.image, cv2.cvtColor(img, cv2.COLOR_BGR2YUV_I420))
+
+    n, cam = 24, camera.from_image_size(1920, 1080)
+    world = mocap_clip(n)
+    x2d = np.asarray(camera.project(world, cam), np.float64)
+    valid, filled = np.ones(n, bool), np.zeros((n, 17), bool)
+    valid[[4, 5, 11]] = False
+    filled[::3, 6] = True
+    x2d[7, 3], x2d[9] = np.nan, x2d[9] + 5000.0
+    result = {"image_size": np.array((1920, 1080)), "valid": valid, "x2d": x2d,
+              "pose_world": world, "filled": filled}  # fmt: skip
+    got = []
+
+    @contextlib.contextmanager
+    def capture(path, size, fps):
+        yield (lambda bgr: got.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_I420).tobytes()),
+               lambda i420: got.append(i420.tobytes()))  # fmt: skip
+
+    monkeypatch.setattr(skeleton_video, "_open_writer", capture)
+    axes = skeleton_video.view_axes(cam)
+    frames = [rng.integers(0, 256, (1080, 1920, 3), np.uint8) for _ in range(2)]
+    for source in (None, frames):
+        runs = []
+        for incremental in (True, False):
+            got.clear()
+            video = None if source is None else [source[t % 2] for t in range(n)]
+            skeleton_video.render_axes("x.mp4", result, axes, video, 10.0, abs, incremental)
+            runs.append(list(got))
+        assert len(runs[0]) == n and runs[0] == runs[1]

@@ -538,3 +538,4 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> dict:
 
 if __name__ == "__main__":
     main()
+    cli.exit_now()  # every file is written and closed: skip the interpreter's ~1 s teardown

@@ -7,7 +7,9 @@ tall). Filled-in joints are hollow orange circles. Width and height are even (yu
 
 Encoding (`open_writer`): H.264 (libx264, `H264_PRESET`, `H264_CRF`) by the ffmpeg that
 imageio-ffmpeg ships in its wheel, fed yuv420p frames through a pipe: half the bytes of BGR,
-and ffmpeg encodes in its own process while Python draws the next frame. Without
+and ffmpeg encodes in its own process while Python draws the next frame. The frame buffer is
+restored and converted to yuv420p only where the last frame and this one drew
+(`IncrementalI420`; the same bytes as a whole frame's conversion). Without
 imageio-ffmpeg, OpenCV's MPEG-4 Part 2 (mp4v) at the same size, with a one-line warning (a
 file several times larger). The costs are in BENCHMARKS.md ("lift_video's speed").
 """
@@ -171,6 +173,14 @@ def _ffmpeg_command(exe: str, path: Path, size: tuple[int, int], fps: float) -> 
 def open_writer(path: Path, size: tuple[int, int], fps: float):
     """A function that appends one (h, w, 3) BGR uint8 frame to the video at `path` (module
     docstring), closed at the block's end. A failed write is a `RunFailure` naming the file."""
+    with _open_writer(path, size, fps) as (write, _):
+        yield write
+
+
+@contextlib.contextmanager
+def _open_writer(path: Path, size: tuple[int, int], fps: float):
+    """`open_writer`'s (write a BGR frame, write an (h * 3 / 2, w) I420 frame); the second is
+    None for the mp4v fallback, which takes BGR."""
     try:
         import imageio_ffmpeg  # on use: without it, the fallback below
     except ImportError:
@@ -184,7 +194,7 @@ def open_writer(path: Path, size: tuple[int, int], fps: float):
         if not writer.isOpened():
             raise errors.RunFailure(f"{path}: OpenCV cannot write an {FALLBACK_FOURCC} video")
         try:
-            yield writer.write
+            yield writer.write, None
         finally:
             writer.release()
         return
@@ -195,12 +205,15 @@ def open_writer(path: Path, size: tuple[int, int], fps: float):
     with tempfile.TemporaryFile() as log:
         proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=log)
 
+        def write_i420(frame: np.ndarray) -> None:
+            proc.stdin.write(frame.data)
+
         def write(frame: np.ndarray) -> None:
-            proc.stdin.write(cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420).data)
+            write_i420(cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420))
 
         failed = None
         try:
-            yield write
+            yield write, write_i420
         except BrokenPipeError:  # ffmpeg stopped: its log says why
             failed = "ffmpeg stopped"
         finally:
@@ -212,6 +225,67 @@ def open_writer(path: Path, size: tuple[int, int], fps: float):
             text = log.read().decode("utf-8", "replace").strip().splitlines()
             why = text[-1] if text else f"exit status {code}"
             raise errors.RunFailure(f"{path}: ffmpeg could not write the video: {why}")
+
+
+# OpenCV converts rows in runs of 64 px with SIMD, the rest several times slower per px
+# (opencv-python 5.1: 11 us for 300 x 128 px, 68 us for 300 x 112); the frame is even.
+_CONVERT_ALIGN = 64
+
+
+class IncrementalI420:
+    """The I420 image (`cv2.COLOR_BGR2YUV_I420`, (H * 3 / 2, W) uint8) of a BGR frame buffer
+    that changes only in known rectangles: `update(rects)` converts those alone (even-aligned,
+    so that each 2 x 2 chroma block is converted whole, as in the whole frame's conversion:
+    the same bytes). The skeletons cover ~a fifth of a frame; converting the whole frame was a
+    fifth of the video's drawing time (BENCHMARKS.md, "lift_video's speed")."""
+
+    def __init__(self, bgr: np.ndarray):
+        self.bgr = bgr
+        H, W = bgr.shape[:2]
+        self.image = cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_I420)
+        flat = self.image.reshape(-1)
+        self._planes = (
+            flat[: H * W].reshape(H, W),
+            flat[H * W : H * W * 5 // 4].reshape(H // 2, W // 2),
+            flat[H * W * 5 // 4 :].reshape(H // 2, W // 2),
+        )
+
+    def refresh(self) -> None:
+        """Convert the whole frame (after a change anywhere)."""
+        cv2.cvtColor(self.bgr, cv2.COLOR_BGR2YUV_I420, dst=self.image)
+
+    def update(self, rects) -> None:
+        """Convert the (x0, y0, x1, y1) px rectangles (x1, y1 excluded) of the BGR buffer."""
+        H, W = self.bgr.shape[:2]
+        Y, U, V = self._planes
+        a = _CONVERT_ALIGN
+        for x0, y0, x1, y1 in rects:
+            x0, y0 = max(0, x0) // a * a, max(0, y0) & ~1
+            x1, y1 = min(W, -(-x1 // a) * a), min(H, (y1 + 1) & ~1)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            h, w = y1 - y0, x1 - x0
+            part = cv2.cvtColor(
+                np.ascontiguousarray(self.bgr[y0:y1, x0:x1]), cv2.COLOR_BGR2YUV_I420
+            )
+            part = part.reshape(-1)
+            Y[y0:y1, x0:x1] = part[: h * w].reshape(h, w)
+            U[y0 // 2 : y1 // 2, x0 // 2 : x1 // 2] = part[h * w : h * w * 5 // 4].reshape(
+                h // 2, w // 2
+            )
+            V[y0 // 2 : y1 // 2, x0 // 2 : x1 // 2] = part[h * w * 5 // 4 :].reshape(h // 2, w // 2)
+
+
+def _extent(pts: list, thick: int, x0: int, y0: int, x1: int, y1: int) -> tuple[int, ...]:
+    """The rectangle (x0, y0, x1, y1) of a view at (x0, y0)-(x1, y1) in the frame that
+    `_draw_points` of `pts` (view px) with bones `thick` can touch: the points' box grown by
+    the joints' circles, the line width and antialiasing, clipped to the view."""
+    m = 2 * thick + 6  # circle radius thick + 2 plus its stroke, half a line, 1 px of AA, spare
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    return (
+        max(x0, x0 + min(xs) - m), max(y0, y0 + min(ys) - m),
+        min(x1, x0 + max(xs) + m + 1), min(y1, y0 + max(ys) + m + 1),
+    )  # fmt: skip
 
 
 def render(
@@ -241,8 +315,12 @@ def render_file(path: Path, result: dict, axes, video, fps: float) -> Layout:
         return render_axes(path, result, axes, frames, fps, bar.update)
 
 
-def render_axes(path: Path, result: dict, axes, frames, fps: float, progress) -> Layout:
-    """`render` with the camera's (right, forward) `view_axes` in place of the camera."""
+def render_axes(
+    path: Path, result: dict, axes, frames, fps: float, progress, incremental: bool = True
+) -> Layout:
+    """`render` with the camera's (right, forward) `view_axes` in place of the camera.
+    `incremental` False: each frame copied and converted whole (the reference of the
+    incremental conversion's bytes, `IncrementalI420`)."""
     lay = layout(result["image_size"])
     (iw, ih), P, (W, H) = lay.image, lay.panel, lay.size
     right, forward = axes
@@ -253,7 +331,7 @@ def render_axes(path: Path, result: dict, axes, frames, fps: float, progress) ->
     _label(template[:, iw + P : iw + 2 * P], "3D side")
     blank = template.copy()
     _label(blank[:ih, :iw], "no person", (0, 0, 255))
-    buf = np.empty_like(template)
+    buf = template.copy()
     source = iter(frames) if frames is not None else None
     valid = np.asarray(result["valid"], bool)
     # Every frame's pixels at once, as lists (numpy's per-call cost was a third of the
@@ -266,22 +344,44 @@ def render_axes(path: Path, result: dict, axes, frames, fps: float, progress) ->
     filled = np.asarray(result["filled"], bool)[ok_rows].tolist()
     row = dict(zip(ok_rows.tolist(), range(len(ok_rows))))
     front, side = buf[:P, iw : iw + P], buf[:P, iw + P : iw + 2 * P]
-    with open_writer(path, lay.size, fps) as write:
+    with _open_writer(path, lay.size, fps) as (write, write_i420):
+        yuv = IncrementalI420(buf) if incremental and write_i420 is not None else None
+        base, dirty = template, []  # what buf holds outside `dirty`, the last frame's drawing
         for t in range(len(valid)):
             k = row.get(t)
-            np.copyto(buf, template if k is not None else blank)
-            image = buf[:ih, :iw]
+            want = template if k is not None else blank
+            if yuv is None or want is not base:  # whole
+                np.copyto(buf, want)
+                base, dirty, whole = want, [], True
+            else:  # only where the last frame drew
+                for x0, y0, x1, y1 in dirty:
+                    buf[y0:y1, x0:x1] = base[y0:y1, x0:x1]
+                whole = False
+            drawn = []
             if source is not None:
                 frame = next(source)
                 if frame.shape[:2] != (ih, iw):
                     frame = cv2.resize(frame, (iw, ih), interpolation=cv2.INTER_AREA)
-                image[:] = frame
+                buf[:ih, :iw] = frame
                 if k is None:
-                    _label(image, "no person", (0, 0, 255))
+                    _label(buf[:ih, :iw], "no person", (0, 0, 255))
+                drawn.append((0, 0, iw, ih))
             if k is not None:
-                _draw_points(image, image_px[k], filled[k], thick, colors)
+                _draw_points(buf[:ih, :iw], image_px[k], filled[k], thick, colors)
                 _draw_points(front, front_px[k], filled[k], panel_thick, colors)
                 _draw_points(side, side_px[k], filled[k], panel_thick, colors)
-            write(buf)
+                if yuv is not None:
+                    drawn.append(_extent(image_px[k], thick, 0, 0, iw, ih))
+                    drawn.append(_extent(front_px[k], panel_thick, iw, 0, iw + P, P))
+                    drawn.append(_extent(side_px[k], panel_thick, iw + P, 0, iw + 2 * P, P))
+            if yuv is None:
+                write(buf)
+            else:
+                if whole:
+                    yuv.refresh()
+                else:  # the last frame's drawing (now the background again) and this one's
+                    yuv.update(dirty + drawn)
+                write_i420(yuv.image)
+            dirty = drawn
             progress(1)
     return lay

@@ -22,6 +22,7 @@ Library code raises the `epoch_jax.runtime.errors` types and never exits; only t
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import logging
 import os
@@ -198,6 +199,19 @@ def run_cli(fn: Callable[..., Any], *args, prog: str | None = None, **kwargs) ->
         code = classify(err)
         report(err, prog, code, debug=debug_requested())
         raise SystemExit(code) from None
+
+
+def exit_now(code: int = 0) -> None:
+    """End a command whose work is done, written and closed, at once: flush stdout, stderr and
+    the logging handlers, then `os._exit(code)`. The interpreter's own shutdown after a run that
+    used JAX tears down its runtime and every module, ~1 s of `lift_video`'s 25-30 s on the
+    2-core CPU (BENCHMARKS.md, "lift_video's speed"), and does nothing a finished command
+    needs. Only for `__main__` blocks: never from a function a caller may run in its process."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
 
 
 def has_flag(argv: Sequence[str], name: str) -> bool:
