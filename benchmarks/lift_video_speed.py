@@ -16,7 +16,8 @@ its children (ffmpeg), which a shared machine's load changes less. `--no_video` 
 without the skeleton video, `--per_frame` the runs with `--no_refine` (the refinement is on
 by default). `--baseline=CHECKOUT` runs the same command with that
 checkout's package first (PYTHONPATH), so that before and after are measured side by side
-on the same machine; `--rounds=N` repeats the whole list N times (before, after, before, ...).
+on the same machine; `--rounds=N` repeats the whole list N times, reversed in every other
+round (before, after, after, before, ...: a drift in the machine's speed favours neither).
 `--compile_cache`: each run starts with an empty compilation cache (`cold`, the default: a
 first run), after an untimed run of the same command (`warm`: any later run on a clip of
 that length; with `--rounds`, that untimed run only in the first round), or without one
@@ -161,8 +162,10 @@ def main(argv=None) -> list[dict]:
                 runs += [("after", REPO, False, False)] if args.no_video else []
             if args.baseline:
                 runs.insert(0, ("before", Path(args.baseline).resolve(), True, True))
-            for _ in range(args.rounds):
-                for label, root, video, refine in runs:
+            for r in range(args.rounds):
+                # ABBA: each side first in every other round (a machine whose speed drifts
+                # favours neither)
+                for label, root, video, refine in runs if r % 2 == 0 else runs[::-1]:
                     out = Path(tmp) / f"out_{label}_{n}_{video}_{refine}"
                     cache = args.compile_cache
                     row = run_one(label, root, kp, n, video, out, profile, refine, cache)
