@@ -59,3 +59,23 @@ def test_a_raising_block_ends_a_busy_worker_at_once():
         raise KeyboardInterrupt
     assert w._proc.poll() is not None  # ended, and waited for
     assert time.perf_counter() - start < worker.KILL_AFTER_S
+
+
+def test_at_lower_priority_gives_the_value_or_the_error():
+    import os
+    import sys
+    import threading
+
+    def own_nice():
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    here = own_nice()
+    got = worker.at_lower_priority(own_nice, nice=5)
+    assert got == (min(here + 5, 19) if sys.platform.startswith("linux") else here)
+    assert own_nice() == here  # this thread's priority is untouched
+
+    def fail(text):
+        raise errors.RunFailure(text)
+
+    with pytest.raises(errors.RunFailure, match="boom"):
+        worker.at_lower_priority(fail, "boom")

@@ -114,6 +114,10 @@ PROG = "python -m epoch_jax.apps.lift_video"
 DEFAULT_FPS = 30.0
 # What the video process imports while this one reads and refines (`runtime.worker`).
 VIDEO_MODULES = ("epoch_jax.drawing.skeleton_video", "epoch_jax.data.video_files", "tqdm")
+# How much lower the priority of the thread writing the files is while the video process
+# draws and ffmpeg encodes (nice value; `runtime.worker.at_lower_priority`): ffmpeg's one
+# encoding thread is the run's critical path once the refinement is done.
+FILES_NICE = 10
 # The fields of a track's result that `skeleton_video.render` reads.
 VIDEO_KEYS = ("image_size", "valid", "x2d", "pose_world", "filled")
 
@@ -315,10 +319,10 @@ def _run(args, out: Path, videos: worker.Worker | None) -> dict:
         "params": params, "meta": meta, "video": video, "out": out, "refined": refined,
         "videos": videos,
     }  # fmt: skip
-    summaries = {}
-    for name, h36m, valid, person, score in lifts:
-        prefix = "" if args.person != "all" else f"{name}_"
-        summaries[name] = _lift_track(args, context, name, prefix, h36m, valid, person, score)
+    if videos is None:
+        summaries = _lift_tracks(args, context, lifts)
+    else:  # below the video's processes: ffmpeg, the critical path, keeps its core
+        summaries = worker.at_lower_priority(_lift_tracks, args, context, lifts, nice=FILES_NICE)
     for summary in summaries.values():  # each video in turn, then the track's line
         if videos is not None:
             videos.result()
@@ -335,6 +339,15 @@ def _run(args, out: Path, videos: worker.Worker | None) -> dict:
     tracks_path.write_text(json.dumps(record) + "\n")
     print(f"wrote {tracks_path} ({len(summaries)} tracks)")
     return {"num_frames": T, "tracks": summaries, "outputs": {"tracks": str(tracks_path)}}
+
+
+def _lift_tracks(args, context: dict, lifts) -> dict:
+    """`_lift_track` of each track: {name: summary}."""
+    summaries = {}
+    for name, h36m, valid, person, score in lifts:
+        prefix = "" if args.person != "all" else f"{name}_"
+        summaries[name] = _lift_track(args, context, name, prefix, h36m, valid, person, score)
+    return summaries
 
 
 def _check_inside(lifts, size, kp_path: Path) -> None:

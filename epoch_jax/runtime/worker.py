@@ -2,11 +2,12 @@
 there while it writes its other files (a thread would share this process's GIL; BENCHMARKS.md,
 "lift_video's speed").
 
-`Worker(preload)` starts `python -m epoch_jax.runtime.worker` at once, a fresh interpreter
-(never a fork of this multithreaded process: JAX warns that a fork can deadlock), which imports
-the modules named in `preload` while the caller goes on. `submit(fn, *args, **kwargs)` sends
-one call through a pipe (`fn` a module-level function; it and the arguments are pickled, so
-the worker imports only their modules); the worker runs the calls one after another.
+`Worker(preload)` starts a fresh interpreter at once (`python -c`, this module's `main` from
+this very package; never a fork of this multithreaded process: JAX warns that a fork can
+deadlock), which imports the modules named in `preload` while the caller goes on.
+`submit(fn, *args, **kwargs)` sends one call through a pipe (`fn` a module-level function; it
+and the arguments are pickled, so the worker imports only their modules); the worker runs the
+calls one after another.
 `result()` waits for the oldest call and returns its value, or raises its exception here: the
 same type and message (a `UserError` stays the user's, a `RunFailure` a failure, anything else
 a bug, as `runtime.cli` reports them), with the worker's traceback as its cause. A worker that
@@ -16,6 +17,9 @@ ends without answering is a `RunFailure` with its exit status.
 when the block raises (Ctrl-C included), ends it at once: SIGTERM, which runs its cleanups
 (an ffmpeg it feeds gets the end of its input), then SIGKILL after `KILL_AFTER_S`. The worker
 ignores SIGINT (the caller decides), and on Linux it gets SIGTERM when its parent dies.
+
+`at_lower_priority(fn, ...)` runs `fn` in a thread of this process at a lower priority (the
+caller's files beside the worker's video).
 """
 
 from __future__ import annotations
@@ -204,3 +208,31 @@ def _serve(argv: list[str]) -> None:
             answers.flush()
         except BrokenPipeError:  # the parent is gone
             return
+
+
+# ----------------------------------------------------------------------------- a thread below
+def at_lower_priority(fn: Callable, *args, nice: int = 10, **kwargs):
+    """`fn(*args, **kwargs)` in a thread whose nice value is `nice` above this thread's (Linux,
+    where a thread has its own; elsewhere at the same priority), waited for here: its value, or
+    its exception raised here. The priority ends with the thread (an unprivileged process cannot
+    raise its own again). `lift_video` writes its files so beside its video's ffmpeg, the run's
+    critical path, which then keeps its core (BENCHMARKS.md, "lift_video's speed")."""
+    outcome: list = []
+
+    def target() -> None:
+        if sys.platform.startswith("linux"):
+            tid = threading.get_native_id()
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
+        try:
+            outcome.append((True, fn(*args, **kwargs)))
+        except BaseException as err:  # handed to the caller
+            outcome.append((False, err))
+
+    thread = threading.Thread(target=target, name="at_lower_priority", daemon=True)
+    thread.start()
+    thread.join()
+    ok, value = outcome[0]
+    if ok:
+        return value
+    raise value
