@@ -37,7 +37,6 @@ import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 # One second at 30 fps: an occlusion of up to a second (someone walking behind another)
 # keeps the identity.
@@ -188,6 +187,10 @@ def track(frames: Sequence[Sequence[tuple]], max_gap: int = MAX_GAP_FRAMES) -> n
     in frame t, -1 where the track has none."""
     if max_gap < 0:
         raise ValueError(f"max_gap: expected a number of frames >= 0, got {max_gap}")
+    # On use: scipy.optimize is 0.24 s of every `lift_video`'s start, which tracks only with
+    # --person=all (BENCHMARKS.md, "lift_video's speed").
+    from scipy.optimize import linear_sum_assignment
+
     T = len(frames)
     tracks: list[_Track] = []
     rows: list[np.ndarray] = []
