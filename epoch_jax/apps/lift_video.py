@@ -41,7 +41,8 @@ Outputs in DIR:
   video (or, without `--video`, a blank canvas), scaled to at most
   `skeleton_video.MAX_HEIGHT` px high, with the 2D keypoints drawn on it, beside the 3D pose
   seen from the camera's side and from the side (orthographic, pelvis-centred); filled-in
-  joints are hollow.
+  joints are hollow. Drawn in a second process (`runtime.worker`) while this one writes the
+  other files (`run`); its errors end the command as this process's would.
 
 - `trajectory.png` (`viz.trajectory_png`): the root's path on the floor seen from above (the
   camera a triangle) and each frame's mean 2D reprojection error against the detected
