@@ -41,7 +41,8 @@ Outputs in DIR:
   video (or, without `--video`, a blank canvas), scaled to at most
   `skeleton_video.MAX_HEIGHT` px high, with the 2D keypoints drawn on it, beside the 3D pose
   seen from the camera's side and from the side (orthographic, pelvis-centred); filled-in
-  joints are hollow.
+  joints are hollow. Drawn in a second process (`runtime.worker`) while this one writes the
+  other files (`run`); its errors end the command as this process's would.
 
 - `trajectory.png` (`viz.trajectory_png`): the root's path on the floor seen from above (the
   camera a triangle) and each frame's mean 2D reprojection error against the detected
@@ -95,6 +96,7 @@ written paths under "outputs".
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -108,10 +110,18 @@ from epoch_jax.drawing import skeleton_video
 from epoch_jax.geometry import keypoints, skeleton
 from epoch_jax.inference import in_the_wild, video_people, video_refine
 from epoch_jax.motion import animation, motion_files, tracking
-from epoch_jax.runtime import arguments, cli, compile_cache
+from epoch_jax.runtime import arguments, cli, compile_cache, worker
 
 PROG = "python -m epoch_jax.apps.lift_video"
 DEFAULT_FPS = 30.0
+# What the video process imports while this one reads and refines (`runtime.worker`).
+VIDEO_MODULES = ("epoch_jax.drawing.skeleton_video", "epoch_jax.data.video_files", "tqdm")
+# How much lower the priority of the thread writing the files is while the video process
+# draws and ffmpeg encodes (nice value; `runtime.worker.at_lower_priority`): ffmpeg's one
+# encoding thread is the run's critical path once the refinement is done.
+FILES_NICE = 10
+# The fields of a track's result that `skeleton_video.render` reads.
+VIDEO_KEYS = ("image_size", "valid", "x2d", "pose_world", "filled")
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -240,7 +250,19 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
 
 # ----------------------------------------------------------------------------- main
 def run(args) -> dict:
+    """The command (module docstring). The skeleton videos are drawn in a second process
+    (`runtime.worker`, started first so that its imports overlap the reading and the
+    refinement) while this one writes the other files: drawing and encoding fill both cores,
+    and this process's files would otherwise leave one idle."""
     out = in_the_wild.check_out_dir(args.out)
+    with contextlib.ExitStack() as stack:
+        videos = None
+        if not args.no_video:
+            videos = stack.enter_context(worker.Worker(VIDEO_MODULES, name="skeleton video"))
+        return _run(args, out, videos)
+
+
+def _run(args, out: Path, videos: worker.Worker | None) -> dict:
     kp_path = Path(args.keypoints)
     kind, data = in_the_wild.read_keypoints(kp_path)
     video = VideoInfo(Path(args.video)) if args.video else None
@@ -297,11 +319,17 @@ def run(args) -> dict:
     context = {
         "kp_path": kp_path, "kind": kind, "ids": ids, "size": size, "fps": fps, "cam": cam,
         "params": params, "meta": meta, "video": video, "out": out, "refined": refined,
+        "videos": videos,
     }  # fmt: skip
-    summaries = {}
-    for name, h36m, valid, person, score in lifts:
-        prefix = "" if args.person != "all" else f"{name}_"
-        summaries[name] = _lift_track(args, context, name, prefix, h36m, valid, person, score)
+    if videos is None:
+        summaries = _lift_tracks(args, context, lifts)
+    else:  # below the video's processes: ffmpeg, the critical path, keeps its core
+        summaries = worker.at_lower_priority(_lift_tracks, args, context, lifts, nice=FILES_NICE)
+    for summary in summaries.values():  # each video in turn, then the track's line
+        if videos is not None:
+            videos.result()
+        outputs = summary["outputs"]
+        print(f"wrote {', '.join(outputs.values())} ({summary['num_valid']} of {T} frames)")
     if args.person != "all":
         return summaries["person"]
     tracks_path = out / "tracks.json"
@@ -313,6 +341,15 @@ def run(args) -> dict:
     tracks_path.write_text(json.dumps(record) + "\n")
     print(f"wrote {tracks_path} ({len(summaries)} tracks)")
     return {"num_frames": T, "tracks": summaries, "outputs": {"tracks": str(tracks_path)}}
+
+
+def _lift_tracks(args, context: dict, lifts) -> dict:
+    """`_lift_track` of each track: {name: summary}."""
+    summaries = {}
+    for name, h36m, valid, person, score in lifts:
+        prefix = "" if args.person != "all" else f"{name}_"
+        summaries[name] = _lift_track(args, context, name, prefix, h36m, valid, person, score)
+    return summaries
 
 
 def _check_inside(lifts, size, kp_path: Path) -> None:
@@ -434,6 +471,12 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
                 result[f"camera_{key}"] = np.float64(value)
     npz_path = out / f"{prefix}poses.npz"
     json_path, mp4_path = out / f"{prefix}poses.json", out / f"{prefix}skeleton.mp4"
+    if not args.no_video:  # drawn in the video process while this one writes the rest
+        axes = skeleton_video.view_axes(cam)
+        video_result = {key: result[key] for key in VIDEO_KEYS}
+        ctx["videos"].submit(
+            skeleton_video.render_file, mp4_path, video_result, axes, ctx["video"], fps
+        )
     np.savez(npz_path, **result)
 
     def per_frame(a):
@@ -467,16 +510,12 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
         **(_refined_record(rv, k, valid) if refined is not None else {}),
         "models": {"liftnet": {"workdir": meta.get("workdir"), "step": meta.get("step")}},
     }
-    json_path.write_text(json.dumps(record) + "\n")
+    # No check for reference cycles (a record of lists has none): ~8% of the encoding's time.
+    json_path.write_text(json.dumps(record, check_circular=False) + "\n")
     fig_path = out / f"{prefix}trajectory.png"
     _summary_figure(fig_path, world, valid, h36m, cam, fps)
     outputs = {"npz": str(npz_path), "json": str(json_path), "figure": str(fig_path)}
     if not args.no_video:
-        video = ctx["video"]
-        with tqdm(total=T, desc="rendering", unit="frame", disable=None) as bar:
-            skeleton_video.render(
-                mp4_path, result, cam, video.frames() if video else None, fps, bar.update
-            )
         outputs["mp4"] = str(mp4_path)
     if args.bvh or args.glb:
         anim = None
@@ -490,8 +529,6 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
             glb_path = out / f"{name}.glb"
             motion_files.to_glb(glb_path, world, valid, fps=fps, anim=anim)
             outputs["glb"] = str(glb_path)
-    written = ", ".join(outputs.values())
-    print(f"wrote {written} ({int(valid.sum())} of {T} frames)")
     return {"num_frames": T, "num_valid": int(valid.sum()), "outputs": outputs}
 
 
@@ -517,3 +554,4 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> dict:
 
 if __name__ == "__main__":
     main()
+    cli.exit_now()  # every file is written and closed: skip the interpreter's ~1 s teardown
