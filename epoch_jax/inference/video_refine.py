@@ -787,7 +787,7 @@ def _refine(
     f0 = assumed["focal"] if fixed["focal"] else camera.focal_from_fov(max(size), restart_fov[0])
     # On every clip, a given camera too: knowing the camera does not make the floor flat, and
     # the floor terms on a clip without one (climbing, a box) bent the people (BENCHMARKS.md).
-    lift, plane, floor_spread, coverage = _floor_lift(
+    lift, plane, floor_spread, coverage, level = _floor_lift(
         params, x2d, valid, size, f0, assumed, fixed, checks=True
     )
     if floor_spread > FLAT_FLOOR_MM or coverage < MIN_GROUND_MM:
@@ -825,7 +825,7 @@ def _refine(
         # The feet fix no tilt here, but their depth below the camera under a phone's usual
         # height (or the given one) still tells the pitch, if roughly: better than level.
         pitch, floor_h, sigma_p, sigma_h = _prior_pitch(
-            params, x2d, valid, size, f0, assumed, fixed
+            params, x2d, valid, size, f0, assumed, fixed, level
         )
         assumed = dict(assumed, pitch=pitch)
         prior["pitch"] = (math.degrees(pitch), 2.0 * math.degrees(sigma_p))
@@ -882,16 +882,22 @@ def _refine(
     return _with_prior(final, prior)
 
 
-def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed):
+def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed, level=None):
     """`pitch_from_height` on the clip's lift, lifted again under each pitch found (`RELIFT`
-    times, as `_floor_lift`: LiftNet's people stand upright in the camera it is given)."""
+    times, as `_floor_lift`: LiftNet's people stand upright in the camera it is given).
+    `level`: the lift under the level camera (f0, `ASSUMED_HEIGHT_MM`), if already made."""
     P = x2d.shape[1]
     roll, pitch = assumed["roll"], assumed["pitch"]
     height = assumed["height"] if fixed["height"] else None
-    for _ in range(RELIFT + 1):
-        cam = make_camera(size, f0, math.degrees(pitch), math.degrees(roll), ASSUMED_HEIGHT_MM)
-        lift = _lift(params, x2d, valid, cam)
+    for k in range(RELIFT + 1):
+        if k == 0 and level is not None and pitch == 0.0 and roll == 0.0:
+            lift = level
+        else:
+            cam = make_camera(size, f0, math.degrees(pitch), math.degrees(roll), ASSUMED_HEIGHT_MM)
+            lift = _lift(params, x2d, valid, cam)
         found = pitch_from_height([lift[valid[:, p], p] for p in range(P)], roll, height)
+        if found[0] == pitch:
+            break  # lifted under the pitch it gives: another pass would give the same
         pitch = found[0]
     return found
 
@@ -935,7 +941,7 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False):
     floor's pitch and roll (LiftNet's people stand upright in the world of the camera it is
     given, so under a level guess a tilted camera's people lean). With `checks`, also the
     lower ankle's height spread and the ground the feet cover on that floor (inf, 0 without
-    one)."""
+    one) and the first, level lift."""
     P = x2d.shape[1]
 
     def floor_of(lift):
@@ -946,7 +952,7 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False):
             assumed["height"] if fixed["height"] else None,
         )
 
-    lift = _lift(params, x2d, valid, make_camera(size, f0, 0.0, 0.0, ASSUMED_HEIGHT_MM))
+    lift = level = _lift(params, x2d, valid, make_camera(size, f0, 0.0, 0.0, ASSUMED_HEIGHT_MM))
     plane = floor_of(lift)
     for k in range(RELIFT if plane is not None else 0):
         if k and all(fixed[v] for v in ("pitch", "roll", "height")):
@@ -957,9 +963,9 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False):
     if not checks:
         return lift, plane
     if plane is None:
-        return lift, plane, float("inf"), 0.0
+        return lift, plane, float("inf"), 0.0, level
     lifts = [lift[valid[:, p], p] for p in range(P)]
-    return lift, plane, lower_ankle_spread(lifts, plane), ground_covered(lifts, plane)
+    return lift, plane, lower_ankle_spread(lifts, plane), ground_covered(lifts, plane), level
 
 
 def _run(
