@@ -399,10 +399,10 @@ def make_lifting_data(config_data, split: str, *, return_report: bool = False):
             mode=cfg["placement"],
         )
         seq = mo.seq_index
-        # Configs written before the subject and rig balance have neither: 0.
-        labels, subjects, rigs = (
-            float(cfg.get(k, 0.0)) for k in ("balance_labels", "balance_subjects", "balance_rigs")
-        )
+        # Configs written before the subject and rig balance have neither: 0. The label
+        # balance is older than any config that loads here: required.
+        labels = float(cfg["balance_labels"])
+        subjects, rigs = (float(cfg.get(k, 0.0)) for k in ("balance_subjects", "balance_rigs"))
         if split == "train" and max(labels, subjects, rigs) > 0.0:
             frames, repeats = mocap.label_balanced_frames(
                 mo,
