@@ -548,13 +548,14 @@ def pitch_from_height(lifts: list, roll: float, height=None) -> tuple[float, ...
         else (height, SIGMA_FEET_HEIGHT_MM)
     )
     cost = ((h - h0) / sigma_h) ** 2 + (grid / math.radians(SIGMA_PRIOR_PITCH_DEG)) ** 2
-    k = int(np.clip(np.argmin(cost), 1, len(grid) - 2))
+    k = int(np.argmin(cost))
+    i = min(max(k, 1), len(grid) - 2)  # the finite differences' centre, inside the grid
     step = grid[1] - grid[0]
-    curvature = (cost[k + 1] - 2 * cost[k] + cost[k - 1]) / step**2  # d2 cost / dp2 = 2 / sigma^2
+    curvature = (cost[i + 1] - 2 * cost[i] + cost[i - 1]) / step**2  # d2 cost / dp2 = 2 / sigma^2
     sigma = math.sqrt(2.0 / curvature) if curvature > 0 else float("inf")
     if height is not None:
         return float(grid[k]), float(height), sigma, 0.0
-    slope = (h[k + 1] - h[k - 1]) / (2 * step)  # mm per rad: the height moves with the pitch
+    slope = (h[i + 1] - h[i - 1]) / (2 * step)  # mm per rad: the height moves with the pitch
     return float(grid[k]), float(h[k]), sigma, abs(float(slope)) * sigma
 
 
