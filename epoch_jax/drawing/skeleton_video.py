@@ -95,14 +95,10 @@ def pixels(uv: np.ndarray) -> np.ndarray:
     return np.round(np.nan_to_num(uv, nan=-1e4).clip(-1e4, 1e4)).astype(np.int32)
 
 
-def draw_skeleton(canvas: np.ndarray, uv: np.ndarray, filled: np.ndarray, thick: int) -> None:
-    """Bones (cv2.line) and joints of one (17, 2) pose on a BGR canvas, in place; filled-in
-    joints as hollow orange circles."""
-    _draw_points(canvas, pixels(uv).tolist(), np.asarray(filled).tolist(), thick, _colors())
-
-
 def _draw_points(canvas: np.ndarray, pts: list, filled: list, thick: int, colors: list) -> None:
-    """`draw_skeleton` of (17, 2) int px as lists, `colors` per bone (`_colors`)."""
+    """Bones (cv2.line, `colors` per bone: `_colors`) and joints of one pose, (17, 2) int px
+    as lists (`pixels`), on a BGR canvas, in place; filled-in joints as hollow orange
+    circles."""
     for (c, p), color in zip(skeleton.BONES, colors):
         cv2.line(canvas, pts[p], pts[c], color, thick, cv2.LINE_AA)
     r = thick + 1
@@ -129,8 +125,8 @@ def _label(img: np.ndarray, text: str, color=(0, 0, 0)) -> None:
 
 
 def panel_uv(pose_world, axis: np.ndarray, size: int) -> np.ndarray:
-    """(..., 17, 3) world poses -> (..., 17, 2) px of `draw_panel`'s view on a (size, size)
-    square: horizontal `axis`, z up, pelvis-centred, `PANEL_SPAN_MM` tall."""
+    """(..., 17, 3) world poses -> (..., 17, 2) px of a 3D panel's orthographic view on a
+    (size, size) square: horizontal `axis`, z up, pelvis-centred, `PANEL_SPAN_MM` tall."""
     pose = np.asarray(pose_world, np.float64)
     rel = pose - pose[..., skeleton.ROOT : skeleton.ROOT + 1, :]
     return np.stack([rel @ axis, -rel[..., 2]], axis=-1) * (size / PANEL_SPAN_MM) + size / 2.0
@@ -139,22 +135,6 @@ def panel_uv(pose_world, axis: np.ndarray, size: int) -> np.ndarray:
 def panel_thickness(size: int) -> int:
     """The bones' thickness in px on a `size` px panel."""
     return max(1, round(size / 160))
-
-
-def draw_panel(img: np.ndarray, pose_world, filled, axis: np.ndarray) -> None:
-    """An orthographic view of a (17, 3) world pose on a square (size, size, 3) BGR view,
-    in place: horizontal `axis`, z up, pelvis-centred, `PANEL_SPAN_MM` tall."""
-    size = img.shape[0]
-    draw_skeleton(img, panel_uv(pose_world, axis, size), filled, panel_thickness(size))
-
-
-def panel(pose_world, filled, axis: np.ndarray, size: int, label: str) -> np.ndarray:
-    """A (size, size, 3) BGR panel: `draw_panel` on the background grey, labelled."""
-    img = np.full((size, size, 3), CANVAS, np.uint8)
-    if pose_world is not None:
-        draw_panel(img, pose_world, filled, axis)
-    _label(img, label)
-    return img
 
 
 def _ffmpeg_command(exe: str, path: Path, size: tuple[int, int], fps: float) -> list[str]:
@@ -335,7 +315,7 @@ def render_axes(
     source = iter(frames) if frames is not None else None
     valid = np.asarray(result["valid"], bool)
     # Every frame's pixels at once, as lists (numpy's per-call cost was a third of the
-    # drawing): the same numbers `draw_skeleton` / `draw_panel` round one frame at a time.
+    # drawing), rounded as one frame's would be (`pixels`).
     ok_rows = np.flatnonzero(valid)
     world = np.asarray(result["pose_world"])[ok_rows]
     image_px = pixels(np.asarray(result["x2d"])[ok_rows] * lay.scale).tolist()
