@@ -9,7 +9,9 @@ random (the step's cost does not depend on the values): one person, the bone gro
 default symmetric skeleton, every parameter of the camera free. `--baseline` runs the same
 measurement with another checkout's package in a fresh process, alternating with this one
 `--rounds` times (the machine is shared: compare the medians side by side); `--xla_flags`
-sets this side's XLA_FLAGS (with `--baseline` set to this checkout: a flag's effect). Prints
+sets this side's XLA_FLAGS (with `--baseline` set to this checkout: a flag's effect). The
+step is jitted with the solve's compiler options (`video_refine._solver`: XLA:CPU's YNN
+fusions off), or XLA's defaults with `--ynn` (this side only). Prints
 one JSON line per run and a summary line with the medians in ms per step.
 """
 
@@ -27,7 +29,7 @@ _CHILD = """
 import json, sys, time
 import numpy as np, jax
 from epoch_jax.inference import video_refine as vr
-T, n = int(sys.argv[1]), int(sys.argv[2])
+T, n, ynn = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 rng = np.random.default_rng(0)
 f32 = np.float32
 groups = vr._bone_groups(True)
@@ -54,7 +56,13 @@ contact = np.full((T, 1, 2), 0.5, f32)
 w = {k: f32(v) for k, v in vr.WEIGHTS.items()}
 anc = vr._ancestry()
 loss = lambda th: vr._loss(th, data, given, fixed, contact, groups, anc, f32(20.0), w)[0]
-grad = jax.jit(jax.grad(loss))
+# The solve's own compiler options (video_refine._solver), where this checkout has them.
+try:
+    from epoch_jax.runtime import xla_options
+    opts = {} if ynn else xla_options.without_ynn_fusions()
+except ImportError:
+    opts = {}
+grad = jax.jit(jax.grad(loss), compiler_options=opts)
 jax.block_until_ready(grad(theta))
 times = []
 for _ in range(n):
@@ -65,12 +73,14 @@ print(json.dumps({"ms_per_step": 1000 * float(np.median(times))}))
 """
 
 
-def _run(checkout: Path, frames: int, reps: int, xla_flags: str | None = None) -> float:
+def _run(
+    checkout: Path, frames: int, reps: int, xla_flags: str | None = None, ynn: bool = False
+) -> float:
     env = dict(os.environ, PYTHONPATH=str(checkout))
     if xla_flags is not None:
         env["XLA_FLAGS"] = xla_flags
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(frames), str(reps)],
+        [sys.executable, "-c", _CHILD, str(frames), str(reps), str(int(ynn))],
         env=env,
         capture_output=True,
         text=True,
@@ -86,6 +96,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--reps", type=int, default=20, help="timed steps per run")
     parser.add_argument("--baseline", default=None, help="another checkout, alternated")
     parser.add_argument("--xla_flags", default=None, help="XLA_FLAGS of this side only")
+    parser.add_argument(
+        "--ynn", action="store_true", help="this side keeps XLA:CPU's YNN fusions (the default)"
+    )
     args = parser.parse_args(argv)
     sides = [("this", Path(__file__).resolve().parents[1])]
     if args.baseline:
@@ -93,7 +106,10 @@ def main(argv=None) -> dict:
     results = {name: [] for name, _ in sides}
     for r in range(args.rounds):
         for name, path in sides:
-            ms = _run(path, args.frames, args.reps, args.xla_flags if name == "this" else None)
+            this = name == "this"
+            ms = _run(
+                path, args.frames, args.reps, args.xla_flags if this else None, args.ynn and this
+            )
             results[name].append(ms)
             print(json.dumps({"round": r, "side": name, "frames": args.frames, "ms": round(ms, 2)}))
     t = time.strftime("%H:%M:%S")

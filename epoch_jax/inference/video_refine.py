@@ -66,6 +66,7 @@ from epoch_jax.geometry.camera import Camera
 from epoch_jax.inference import lifter
 from epoch_jax.motion import animation
 from epoch_jax.objectives import losses
+from epoch_jax.runtime import xla_options
 
 # ----------------------------------------------------------------------------- constants
 # Fields of view across the image's long side the restarts start from (phones and webcams
@@ -427,11 +428,11 @@ def _solution(theta, contact, loss_fn, data, given, fixed, groups, ancestry) -> 
     }
 
 
-@functools.partial(jax.jit, static_argnames=("groups", "steps"))
 def _solve_restarts(
     theta0, data, per_restart, given, fixed, contact0, weights, fps, *, groups, steps
 ):
-    """`_solve` vmapped over the restarts (leading axis of theta0, per_restart, contact0)."""
+    """`_solve` vmapped over the restarts (leading axis of theta0, per_restart, contact0);
+    jitted by `_solver`."""
     groups = np.asarray(groups, np.int32)
 
     def one(theta, restart, contact):
@@ -440,6 +441,17 @@ def _solve_restarts(
         )
 
     return jax.vmap(one)(theta0, per_restart, contact0)
+
+
+@functools.lru_cache(maxsize=1)
+def _solver():
+    """`_solve_restarts` jitted, without XLA:CPU's YNN fusions: the step's norms and sums over
+    (..., 3) points run ~4x faster without them (`runtime.xla_options`)."""
+    return jax.jit(
+        _solve_restarts,
+        static_argnames=("groups", "steps"),
+        compiler_options=xla_options.without_ynn_fusions(),
+    )
 
 
 # ----------------------------------------------------------------------------- set-up
@@ -1102,7 +1114,7 @@ def _run(
         "height": fixed["height"],
     }
     w = {k: np.float32(v) for k, v in dict(WEIGHTS, **(weights or {})).items()}
-    out = _solve_restarts(
+    out = _solver()(
         theta0,
         data,
         per_restart,
