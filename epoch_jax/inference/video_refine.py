@@ -96,7 +96,10 @@ MIN_GROUND_MM = 1000.0  # feet covering less ground give no floor tilt nor focal
 MAX_FLOOR_TILT_DEG = 30.0
 FLAT_FLOOR_MM = 80.0  # a person whose root moves less over the clip gives no focal length
 FILLED_WEIGHT = 0.1  # a filled joint's reprojection weight relative to a detected one
-STEPS = 300  # Adam steps (half with the 2D contacts, half with the 3D ones)
+# Adam steps (half with the 2D contacts, half with the 3D ones). 600: on the tuning draw of
+# `benchmarks/video.py` 300 -> 600 -> 1,000 gave world errors of 39.8 / 39.2 / 39.2 mm and
+# acceleration errors of 9.0 / 8.0 / 7.9 mm/frame^2 (BENCHMARKS.md, "Video refinement").
+STEPS = 600
 LEARNING_RATE = 0.02
 # The lift's bone directions, averaged over 2 frames each side, start and anchor the solve
 # (measured in BENCHMARKS.md, "Video refinement": less jitter and sliding, same PA-MPJPE).
@@ -133,8 +136,10 @@ PITCH_GRID_DEG = 0.25  # the pitch's resolution in `pitch_from_height`'s search
 # the floor under them was a median 69 mm off the true height on the tuning draw of
 # `benchmarks/video.py` (the twin's lifts; 330 and 1,000 mm on two unseen seated windows).
 SIGMA_FEET_HEIGHT_MM = 100.0
+# The 2D weight 2 (was 1) spends the acceleration headroom the 600 steps gave: on the tuning
+# draw world error 39.2 -> 38.2 mm, acceleration 8.0 -> 8.6 mm/frame^2 (3: 37.8 and 9.4).
 WEIGHTS = {
-    "2d": 1.0,
+    "2d": 2.0,
     "lift": 1.0,
     "accel": 0.3,
     "limbs": 1.0,
