@@ -14,7 +14,7 @@ in a fresh process (import, the bundled LiftNet's compile, reading, lifting, the
 the skeleton video), timed from outside: wall seconds and the CPU seconds of the process and
 its children (ffmpeg), which a shared machine's load changes less. `--no_video` adds the run
 without the skeleton video, `--per_frame` the runs with `--no_refine` (the refinement is on
-by default). `--baseline=CHECKOUT` runs the same command with that
+by default). `--baseline=CHECKOUT` runs the same commands with that
 checkout's package first (PYTHONPATH), so that before and after are measured side by side
 on the same machine; `--rounds=N` repeats the whole list N times, reversed in every other
 round (before, after, after, before, ...: a drift in the machine's speed favours neither).
@@ -160,8 +160,9 @@ def main(argv=None) -> list[dict]:
             if args.per_frame:
                 runs += [("after", REPO, True, False)]
                 runs += [("after", REPO, False, False)] if args.no_video else []
-            if args.baseline:
-                runs.insert(0, ("before", Path(args.baseline).resolve(), True, True))
+            if args.baseline:  # the same runs with the other checkout, first
+                base = Path(args.baseline).resolve()
+                runs = [("before", base, video, refine) for _, _, video, refine in runs] + runs
             for r in range(args.rounds):
                 # ABBA: each side first in every other round (a machine whose speed drifts
                 # favours neither)
