@@ -263,3 +263,24 @@ def test_demo_on_a_truncated_image(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "without its end-of-image marker" in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_console_script_ends_lift_video_at_once_and_no_other(monkeypatch):
+    """`commands.console` (the installed `epoch-jax`): `cli.exit_now` after a lift-video that
+    returned, as its `python -m` does; not after another command, nor after a failure."""
+    from epoch_jax import commands
+
+    ran, ended = [], []
+    monkeypatch.setattr(commands, "main", lambda argv: ran.append(argv[0]))
+    monkeypatch.setattr(cli, "exit_now", lambda code=0: ended.append(code))
+    commands.console(["lift-video", "kp.json"])
+    commands.console(["train", "--model=liftnet"])
+    assert ran == ["lift-video", "train"] and ended == [0]
+
+    def fails(argv):
+        raise SystemExit(2)
+
+    monkeypatch.setattr(commands, "main", fails)
+    with pytest.raises(SystemExit):
+        commands.console(["lift-video", "missing.json"])
+    assert ended == [0]

@@ -24,6 +24,9 @@ COMMANDS = {
     "export": ("epoch_jax.apps.export_pretrained", "export a LiftNet run as a model bundle"),
     "export-onnx": ("epoch_jax.commands.export_onnx", "export a LiftNet as one ONNX file"),
 }
+# The commands whose work is written and closed when their `main` returns: the console script
+# ends them at once (`console`), as their `python -m` does.
+EXIT_AT_ONCE = frozenset({"lift-video"})
 USAGE = f"usage: {PROG} {{{','.join(COMMANDS)}}} [--help] ...\n\n" + "\n".join(
     f"  {name:<11} {text}" for name, (_, text) in COMMANDS.items()
 )
@@ -42,3 +45,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         )
         raise SystemExit(2)
     importlib.import_module(COMMANDS[name][0]).main(rest, prog=f"{PROG} {name}")
+
+
+def console(argv: Sequence[str] | None = None) -> None:
+    """The `epoch-jax` console script: `main`, then, after a command of `EXIT_AT_ONCE` that
+    succeeded, `runtime.cli.exit_now` (the interpreter's ~1 s teardown skipped, as
+    `python -m epoch_jax.apps.lift_video` does). Only the installed script calls it."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    main(argv)
+    if argv[0] in EXIT_AT_ONCE:
+        from epoch_jax.runtime import cli  # here, as the commands: `--help` needs none of it
+
+        cli.exit_now()
