@@ -140,6 +140,10 @@ def test_coco_file_with_a_video(liftnet_run, files, clip, tmp_path):
     assert record["frame_ids"][NOBODY] is None and record["frame_ids"][0] == "frame_000000.jpg"
     assert record["pose_camera_mm"][NOBODY] is None and record["pose_world_mm"][TOO_FEW] is None
     np.testing.assert_allclose(record["pose_camera_mm"][0], out["pose_camera"][0], atol=1e-3)
+    # To 0.001 (`JSON_DECIMALS`), not float32's float64 digits: the same numbers as rounded.
+    for key, name in (("pose_world_mm", "pose_world"), ("x2d_px", "x2d")):
+        want = np.round(out[name][0].astype(np.float64), lift_video.JSON_DECIMALS)
+        assert record[key][0] == want.tolist(), key
     assert record["camera"]["focal_from"] == "image diagonal"
     assert record["models"]["liftnet"] == {"workdir": str(liftnet_run), "step": 1}
     # The video: the frame beside two square 3D panels, one output frame per input frame.

@@ -122,6 +122,10 @@ VIDEO_MODULES = ("epoch_jax.drawing.skeleton_video", "epoch_jax.data.video_files
 FILES_NICE = 10
 # The fields of a track's result that `skeleton_video.render` reads.
 VIDEO_KEYS = ("image_size", "valid", "x2d", "pose_world", "filled")
+# poses.json's poses (mm) and keypoints (px) to 0.001: float32's own step at 5 m is 0.0005 mm,
+# and the float32 values' float64 digits ("575.47412109375") doubled the text and its encoding
+# time (27 against 14 MB, 1.3 against 0.8 s for 10,000 frames). poses.npz keeps the float32.
+JSON_DECIMALS = 3
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -480,7 +484,8 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
     np.savez(npz_path, **result)
 
     def per_frame(a):
-        rows = a.tolist()  # one call: a tolist per frame was 1.4 s of 10,000 frames
+        # One call: a tolist per frame was 1.4 s of 10,000 frames.
+        rows = np.round(np.asarray(a, np.float64), JSON_DECIMALS).tolist()
         return [rows[t] if valid[t] else None for t in range(T)]
 
     meta = ctx["meta"]
