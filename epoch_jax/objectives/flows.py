@@ -62,7 +62,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from epoch_jax.geometry import normalization, skeleton
 from epoch_jax.runtime import fileio, padded_batches
@@ -192,6 +191,8 @@ def _init_linear(rng: np.random.Generator, dim: int) -> Params:
     """LU pieces of a random orthogonal matrix whose U has a positive diagonal (float64 math)."""
     q, r = np.linalg.qr(rng.standard_normal((dim, dim)))
     q = q * np.sign(np.diag(r))[None, :]  # Haar-distributed orthogonal matrix
+    import scipy.linalg  # on use: its import is ~0.24 s of every command's start
+
     p, lower, upper = scipy.linalg.lu(q)  # q = p @ lower @ upper
     # q @ diag(sign) = p @ lower @ (upper @ diag(sign)) is orthogonal too, with a positive diag U.
     upper = upper * np.sign(np.diag(upper))[None, :]

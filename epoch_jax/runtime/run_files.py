@@ -40,12 +40,20 @@ from typing import Any, NamedTuple
 
 import jax
 import numpy as np
-import orbax.checkpoint as ocp
 from absl import logging
 from jax.experimental import multihost_utils
 
 from epoch_jax.runtime import errors, fileio
 from epoch_jax.runtime.errors import ConfigError, MissingFileError
+
+
+def _orbax():
+    """orbax.checkpoint, imported on first use: ~0.4 s of every command's start, which the
+    readers of the bundled model and of run metadata never need."""
+    import orbax.checkpoint as ocp
+
+    return ocp
+
 
 CONFIG_FILE = "config.json"  # WORKDIR/config.json
 CHECKPOINT_DIR = "checkpoints"  # WORKDIR/checkpoints
@@ -73,7 +81,7 @@ class Restored(NamedTuple):
 def abstract_like(state: Any) -> Any:
     """The restore target for `state`: `jax.ShapeDtypeStruct`s keeping shapes, dtypes and
     shardings, and the pytree's own node types."""
-    return jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
+    return jax.tree.map(_orbax().utils.to_shape_dtype_struct, state)
 
 
 def _leaf_checksum(x: Any) -> int:
@@ -126,6 +134,7 @@ class Checkpointer:
         if max_to_keep < 1:
             raise ValueError(f"max_to_keep must be >= 1, received {max_to_keep}")
         self.directory = Path(directory).resolve()
+        ocp = _orbax()
         policies = ocp.checkpoint_managers
         options = ocp.CheckpointManagerOptions(
             preservation_policy=policies.LatestN(max_to_keep),
@@ -164,6 +173,7 @@ class Checkpointer:
             "checksums": state_checksums(state),
             "metadata": dict(metadata or {}),
         }
+        ocp = _orbax()
         with self._write_errors(f"saving step {step}"):
             saved = self._manager.save(
                 int(step),
@@ -249,6 +259,7 @@ class Checkpointer:
         ) from err0
 
     def _restore_step_untyped(self, step: int) -> Restored:
+        ocp = _orbax()
         out = self._manager.restore(
             step,
             args=ocp.args.Composite(state=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()),
@@ -265,6 +276,7 @@ class Checkpointer:
         return meta
 
     def _restore_step(self, abstract_state: Any, step: int) -> Restored:
+        ocp = _orbax()
         out = self._manager.restore(
             step,
             args=ocp.args.Composite(
