@@ -136,10 +136,12 @@ PITCH_GRID_DEG = 0.25  # the pitch's resolution in `pitch_from_height`'s search
 # the floor under them was a median 69 mm off the true height on the tuning draw of
 # `benchmarks/video.py` (the twin's lifts; 330 and 1,000 mm on two unseen seated windows).
 SIGMA_FEET_HEIGHT_MM = 100.0
-# The 2D weight 2 (was 1) spends the acceleration headroom the 600 steps gave: on the tuning
-# draw world error 39.2 -> 38.2 mm, acceleration 8.0 -> 8.6 mm/frame^2 (3: 37.8 and 9.4).
+# The 2D weight 1.5 (was 1) spends some of the acceleration headroom the 600 steps gave: on
+# the tuning draw world error 39.2 -> 38.6 mm, acceleration 8.0 -> 8.2 mm/frame^2. 2 gave
+# 38.2 and 8.6, but at twice the benchmark's 2D noise (1.2% of the height) no better world
+# error than 1.5 and an acceleration error of 11.0 against 9.9 (BENCHMARKS.md).
 WEIGHTS = {
-    "2d": 2.0,
+    "2d": 1.5,
     "lift": 1.0,
     "accel": 0.3,
     "limbs": 1.0,
