@@ -453,7 +453,7 @@ def _solve_restarts(
 @functools.lru_cache(maxsize=1)
 def _solver():
     """`_solve_restarts` jitted, without XLA:CPU's YNN fusions: the step's norms and sums over
-    (..., 3) points run ~4x faster without them (`runtime.xla_options`)."""
+    (..., 3) points run several times faster without them (`runtime.xla_options`)."""
     return jax.jit(
         _solve_restarts,
         static_argnames=("groups", "steps"),

@@ -2,11 +2,10 @@
 
 jaxlib 0.10's XLA:CPU hands fused elementwise and reduction work to YNNPACK ("YNN fusions").
 For arrays with a short minor axis, such as the video refinement's (T, P, 17, 3) joints, the
-backward pass of a norm or a dot product over that axis then runs about ten times slower than
-XLA's own loops: the refinement's loss and gradient at 10,000 frames take 38 ms with them and
-8.6 ms without (BENCHMARKS.md, "lift_video's speed"). The LiftNet training step, whose work is
-matrix products, is faster with them, so they are turned off only for the programs that gain,
-never for the whole process.
+backward pass of a norm or a dot product over that axis then runs several times slower than
+XLA's own loops (the refinement's step: BENCHMARKS.md, "lift_video's speed"). The LiftNet
+training step, whose work is matrix products, is faster with them, so they are turned off
+only for the programs that gain, never for the whole process.
 
 `without_ynn_fusions` is empty where there is nothing to turn off: off the CPU, or on an XLA
 that does not know the option (a later jaxlib may rename or drop it; an unknown option would
