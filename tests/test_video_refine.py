@@ -224,6 +224,11 @@ def test_static_person_keeps_the_assumed_camera_before_any_search(clip):
     assert 0.0 < width < 2 * video_refine.SIGMA_PRIOR_PITCH_DEG
     assert res.determined["pitch"] == (width <= video_refine.DETERMINED["pitch"])
     assert np.isfinite(res.pose_world).all() and abs(res.pitch_deg) < 30.0
+    # Held, the focal length is the assumed one for the pitch prior too, as without the search.
+    default = epoch_jax.refine_video(still[:, None], conf[:, None], SIZE, fps=FPS)
+    assert default.camera_from == res.camera_from
+    np.testing.assert_allclose(res.pitch_deg, default.pitch_deg, atol=1e-6)
+    np.testing.assert_allclose(res.height_mm, default.height_mm, rtol=1e-6)
 
 
 def test_pitch_from_the_feet_below_a_known_or_usual_camera_height(clip, monkeypatch):

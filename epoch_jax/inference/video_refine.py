@@ -844,8 +844,12 @@ def _refine(
     if "pitch" in held:
         # The feet fix no tilt here, but their depth below the camera under a phone's usual
         # height (or the given one) still tells the pitch, if roughly: better than level.
+        # Under the assumed focal length, which the clip keeps (it is held with the pitch), not
+        # the search's first start that the checks lifted under (`estimate_focal`): the lift's
+        # depth, and so the pitch, moves with the focal length.
+        f_prior = assumed["focal"]
         pitch, floor_h, sigma_p, sigma_h = _prior_pitch(
-            params, x2d, valid, size, f0, assumed, fixed, level
+            params, x2d, valid, size, f_prior, assumed, fixed, level if f_prior == f0 else None
         )
         assumed = dict(assumed, pitch=pitch)
         prior["pitch"] = (math.degrees(pitch), 2.0 * math.degrees(sigma_p))
