@@ -206,7 +206,8 @@ def exit_now(code: int = 0) -> None:
     the logging handlers, then `os._exit(code)`. The interpreter's own shutdown after a run that
     used JAX tears down its runtime and every module, ~1 s of `lift_video`'s 25-30 s on the
     2-core CPU (BENCHMARKS.md, "lift_video's speed"), and does nothing a finished command
-    needs. Only for `__main__` blocks: never from a function a caller may run in its process.
+    needs. Only for `__main__` blocks and the console script (`commands.console`): never from
+    a function a caller may run in its process.
     Under a profiler or a tracer (cProfile, coverage), which write their results at exit, it
     returns and the interpreter ends as usual."""
     if sys.getprofile() is not None or sys.gettrace() is not None:
