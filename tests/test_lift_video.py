@@ -13,6 +13,7 @@ subprocess checks the `python -m` entry point on an error path.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -537,6 +538,10 @@ def test_refine_writes_the_refined_motion_and_its_camera(liftnet_run, files, tmp
     text = (tmp_path / "poses.json").read_text()
     record = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in poses.json"))
     assert record["camera_estimate"]["from"]["focal"] == "assumed"  # 8 frames: too short
+    # The measured keypoint jitter that scaled the 2D term, in both files.
+    noise = float(out["keypoint_noise_px"])
+    assert math.isfinite(noise) and noise > 0.0
+    assert record["keypoint_noise_px"] == pytest.approx(noise)
     assert "camera:" in capsys.readouterr().err and (tmp_path / "person.bvh").is_file()
 
 

@@ -356,6 +356,42 @@ def test_a_given_camera_over_no_flat_floor_drops_the_floor_terms(clip):
     assert climb <= 1.1 * flat, (climb, flat)
 
 
+def test_keypoint_noise_is_measured_from_the_detected_joints():
+    """A still person with +-1 px of alternating jitter on every coordinate: second differences
+    of +-4 px, median 4 / (0.6745 sqrt 6) = 2.42 px; filled joints and absent frames, whatever
+    their values, do not count; fewer than 3 frames measure nothing."""
+    T = 12
+    x2d = np.full((T, 2, 17, 2), 500.0)
+    x2d[:, 0] += np.where(np.arange(T) % 2, 1.0, -1.0)[:, None, None]
+    x2d[:, 1] += np.random.default_rng(0).normal(0.0, 3.0, (T, 17, 2))
+    valid = np.ones((T, 2), bool)
+    filled = np.zeros((T, 2, 17), bool)
+    filled[::3, 0, 5] = True
+    x2d[::3, 0, 5] = 9000.0
+    valid[4, 0] = False
+    x2d[4, 0] = -9000.0
+    noise = video_refine.keypoint_noise_px(x2d, valid, filled)
+    np.testing.assert_allclose(noise[0], 4.0 / (0.6745 * math.sqrt(6.0)), rtol=1e-6)
+    assert 2.0 < noise[1] < 4.0, noise[1]  # Gaussian 3 px, from 340 second differences
+    assert np.isnan(video_refine.keypoint_noise_px(x2d[:2], valid[:2], filled[:2])).all()
+
+
+def test_the_2d_term_follows_the_measured_noise(clip):
+    """The walk with twice the keypoint noise: the measured noise is the true one within 15%
+    at both levels (the walk's own motion adds ~13% at the lower), and the 2D term, on the
+    scale of that noise, fits as well as before (on a fixed scale it grew 2.6x)."""
+    poses = clip["poses"]
+    x2d0 = np.asarray(camera.project(poses, _camera(poses)), np.float32)
+    noise = clip["x2d"] - x2d0
+    x2d = x2d0 + 2.0 * noise
+    noisy = epoch_jax.refine_video(x2d[:, None], clip["conf"][:, None], SIZE, fps=FPS, **GIVEN)
+    sigma = float(np.std(noise))
+    np.testing.assert_allclose(clip["given"].keypoint_noise_px[0], sigma, rtol=0.15)
+    np.testing.assert_allclose(noisy.keypoint_noise_px[0], 2.0 * sigma, rtol=0.15)
+    e2d, e2d0 = noisy.terms["2d"], clip["given"].terms["2d"]
+    assert 0.7 < e2d / e2d0 < 1.4, (e2d, e2d0)
+
+
 def test_the_roll_prior_pulls_a_leaning_crowd_toward_a_level_camera(monkeypatch):
     """People who lean sideways (spines 12 deg towards the camera's x axis) on a walk straight
     away from a level camera: their feet leave the roll free, their spines alone would roll

@@ -62,8 +62,9 @@ assumed; where the feet fix no floor tilt, the pitch from a phone's usual height
 `--person_height=H[,H2,...]` mm the scale), smooth motion, feet on a flat floor. `pose_world`
 / `pose_camera` are then the refined poses (the world's floor at z = 0 under the people, the
 camera at (0, 0, height)), the camera fields the estimate's, and the files gain
-`bone_lengths` (16,) mm, `contact` (T, 2) bool (RFoot, LFoot on the floor), `refined` and
-`camera_*` (npz) / `camera_estimate`, `bone_lengths_mm`, `foot_contact`, `warnings` (JSON);
+`bone_lengths` (16,) mm, `contact` (T, 2) bool (RFoot, LFoot on the floor), `refined`,
+`keypoint_noise_px` (the measured jitter that scales the 2D term) and `camera_*` (npz) /
+`camera_estimate`, `bone_lengths_mm`, `foot_contact`, `keypoint_noise_px`, `warnings` (JSON);
 what the clip did not determine keeps the assumption, with a one-line warning on stderr.
 
 Several people (`--person=all`): the people of every frame (those with enough keypoints
@@ -470,6 +471,7 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
         result["bone_lengths"] = rv.bone_lengths[k]
         result["contact"] = rv.contact[:, k] & valid[:, None]
         result["refined"] = np.bool_(rv.refined[k])
+        result["keypoint_noise_px"] = np.float32(rv.keypoint_noise_px[k])
         for key, value in rv.camera_record().items():
             if isinstance(value, float):
                 result[f"camera_{key}"] = np.float64(value)
@@ -543,6 +545,7 @@ def _refined_record(rv, k: int, valid) -> dict:
         "refined": bool(rv.refined[k]),
         "camera_estimate": in_the_wild.json_safe(rv.camera_record()),
         "bone_lengths_mm": in_the_wild.json_safe(rv.bone_lengths[k].tolist()),
+        "keypoint_noise_px": in_the_wild.json_safe(float(rv.keypoint_noise_px[k])),
         "foot_contact": (rv.contact[:, k] & valid[:, None]).tolist(),
         "warnings": list(rv.warnings),
     }

@@ -19,7 +19,8 @@ lifts. Unknowns and terms (docs/video_refine.md argues each):
   image centre), pitch, roll, height above the floor (the world: z up, floor z = 0, the camera
   at (0, 0, height) looking along +y when level; yaw and floor position are the world's
   gauge);
-- terms: Geman-McClure 2D reprojection weighted by confidence (filled joints x `FILLED_WEIGHT`);
+- terms: Geman-McClure 2D reprojection weighted by confidence (filled joints x `FILLED_WEIGHT`)
+  on the scale of each person's keypoint noise, measured on the clip (`keypoint_noise_px`);
   the bone directions near LiftNet's (it resolves depth); Charbonnier acceleration; joint
   limits (a knee or elbow that folds the wrong way, `losses.limb_fold`) and an upright spine
   (gravity; for people who walk a flat floor only); the floor: a foot in contact is at
@@ -110,7 +111,17 @@ RELIFT = 2  # times the lift is redone under the floor's pitch and roll (`_run`;
 # the CMU dev set (../shared/data/cmu_mocap17_dev.npz): 90.0 mm (10th-25th percentile 82-85).
 ANKLE_MM = 90.0
 # Term scales (each term is a mean of squared residuals over these).
-SIGMA_2D = 0.01  # of the person's height in the image (detector noise ~0.6%)
+# The 2D scale follows each person's keypoint noise measured on the clip (`keypoint_noise_px`):
+# SIGMA_2D of the person's height in the image at `benchmarks/video.py`'s detector noise,
+# NOMINAL_NOISE of the height, and in proportion to the noise elsewhere (a Gaussian's weight
+# goes as 1 / sigma^2), never under MIN_SIGMA_2D (the strongest 2D term measured: at 0.3%
+# noise). Against the fixed scale on the tuning draws (seeds 1 / 2, BENCHMARKS.md "Video
+# refinement"), with the weight 2 it allows: world error at 0.3% noise -2.3 / -1.1 mm, at 0.6%
+# -0.5 / -0.3, at 1.2% +0.2 / -0.1 with the acceleration error 9.9 / 10.0 -> 8.9 / 8.9
+# mm/frame^2. Where the noise cannot be measured (no 3 frames of detected joints), SIGMA_2D.
+SIGMA_2D = 0.01
+NOMINAL_NOISE = 0.006
+MIN_SIGMA_2D = 0.005
 GM_SCALE = 3.0  # Geman-McClure: residuals beyond ~3 sigma count less and less
 SIGMA_DIR = 0.2  # bone-direction deviation from the lift (unit vectors; ~11 deg)
 SIGMA_ACC_MM_S2 = 2000.0  # joint acceleration (5 mm/frame^2 at 20 fps), Charbonnier
@@ -136,12 +147,12 @@ PITCH_GRID_DEG = 0.25  # the pitch's resolution in `pitch_from_height`'s search
 # the floor under them was a median 69 mm off the true height on the tuning draw of
 # `benchmarks/video.py` (the twin's lifts; 330 and 1,000 mm on two unseen seated windows).
 SIGMA_FEET_HEIGHT_MM = 100.0
-# The 2D weight 1.5 (was 1) spends some of the acceleration headroom the 600 steps gave: on
-# the tuning draw world error 39.2 -> 38.6 mm, acceleration 8.0 -> 8.2 mm/frame^2. 2 gave
-# 38.2 and 8.6, but at twice the benchmark's 2D noise (1.2% of the height) no better world
-# error than 1.5 and an acceleration error of 11.0 against 9.9 (BENCHMARKS.md).
+# The 2D weight 2 (was 1) spends some of the acceleration headroom the 600 steps gave: on
+# the tuning draw world error 39.2 -> 38.2 mm, acceleration 8.0 -> 8.6 mm/frame^2. On a fixed
+# 2D scale it had to be 1.5: at twice the benchmark's noise 2 gave an acceleration error of
+# 11.0 against 9.9; on the measured noise's scale (SIGMA_2D above) 8.9 (BENCHMARKS.md).
 WEIGHTS = {
-    "2d": 1.5,
+    "2d": 2.0,
     "lift": 1.0,
     "accel": 0.3,
     "limbs": 1.0,
@@ -215,7 +226,9 @@ class RefinedVideo:
     spread {name: the spread of the equally good restarts, relative for the focal length, deg,
     mm; for a "prior" value twice its posterior standard deviation}; determined {name: bool};
     restarts: number of focal-length restarts tried (1: the focal length given or assumed);
-    warnings: one line each; terms: the final loss terms.
+    warnings: one line each; terms: the final loss terms; keypoint_noise_px (P,): each
+    person's measured keypoint noise (`keypoint_noise_px`, NaN where not measurable), which
+    scales the 2D term.
     """
 
     pose_world: np.ndarray
@@ -237,6 +250,7 @@ class RefinedVideo:
     restarts: int
     warnings: list
     terms: dict = dataclasses.field(default_factory=dict)
+    keypoint_noise_px: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     def camera_record(self) -> dict:
         """The camera estimate as JSON-ready values (a spread not measured: None)."""
@@ -462,6 +476,27 @@ def _solver():
 
 
 # ----------------------------------------------------------------------------- set-up
+def keypoint_noise_px(x2d: np.ndarray, valid: np.ndarray, filled: np.ndarray) -> np.ndarray:
+    """(P,) px: each person's keypoint noise (one coordinate's standard deviation) from the
+    clip's (T, P, 17, 2) keypoints, `valid` (T, P), `filled` (T, P, 17): the median absolute
+    second difference over frames of the detected joints, / (0.6745 sqrt 6) (i.i.d. noise of
+    sigma gives second differences of sigma sqrt 6, whose median absolute is 0.6745 of that:
+    robust to a fast limb's own acceleration). The motion adds ~0.15% of the person's height
+    at 20 fps (the benchmark's clips without noise). NaN with no three consecutive frames."""
+    T, P = x2d.shape[:2]
+    ok = valid[..., None] & ~filled  # (T, P, 17)
+    out = np.full(P, np.nan)
+    if T < 3:
+        return out
+    acc = x2d[2:] - 2.0 * x2d[1:-1] + x2d[:-2]  # (T - 2, P, 17, 2)
+    seen = ok[2:] & ok[1:-1] & ok[:-2]
+    for p in range(P):
+        a = np.abs(acc[:, p][seen[:, p]]).ravel()
+        if a.size:
+            out[p] = float(np.median(a)) / (0.6745 * math.sqrt(6.0))
+    return out
+
+
 def _person_height_px(x2d: np.ndarray, valid: np.ndarray) -> float:
     ext = x2d.max(-2) - x2d.min(-2)  # (T, 2)
     size = np.max(ext, -1)[valid]
@@ -737,6 +772,7 @@ def refine_video(
         "height": camera_height_mm is not None,
     }
     people = np.flatnonzero(refinable)
+    noise = keypoint_noise_px(x2d, valid, filled)
     focal_held = fov_deg is None and not estimate_focal
     if focal_held and len(people):
         warnings.append(
@@ -773,11 +809,14 @@ def refine_video(
             steps,
             weights,
             restart_fov_deg,
+            noise[people],
             warnings,
         )
     if result is not None:
         result["held"] = set(result["held"]) | held
-    return _assemble(result, people, x2d, valid, (W, H), params, assumed, given, warnings)
+    out = _assemble(result, people, x2d, valid, (W, H), params, assumed, given, warnings)
+    out.keypoint_noise_px = noise.astype(np.float32)
+    return out
 
 
 def _refine(
@@ -795,6 +834,7 @@ def _refine(
     steps,
     weights,
     restart_fov,
+    noise,
     warnings,
 ):
     """The floor checks (on the lift, before any solve), the focal-length restarts (on at
@@ -873,8 +913,9 @@ def _refine(
     # per frame at 5 m) hides a planted foot from the 3D test alone.
     contacts_2d = no_floor or not {"pitch", "roll"} & set(held)
     out = _run(
-        x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, prepared, contacts_2d
-    )
+        x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, noise, prepared,
+        contacts_2d,
+    )  # fmt: skip
     out["no_floor"] = no_floor
     # Without a focal length the spread of the others measures the focal's: held first.
     searched = [k for k in free if k not in held]
@@ -898,7 +939,7 @@ def _refine(
                 spread[k], determined[k] = float("nan"), True
     final = _run(
         x2d, conf, filled, valid, size, fps, params, dict(assumed, focal=focal), fixed2,
-        heights, symmetric, steps, weights, [focal], None,
+        heights, symmetric, steps, weights, [focal], noise, None,
         contacts_2d and not {"pitch", "roll"} & set(held),
     )  # fmt: skip
     final.update(spread=spread, determined=determined, held=set(held), no_floor=no_floor)
@@ -1007,11 +1048,13 @@ def _run(
     steps,
     weights,
     focal_starts,
+    noise_px,
     prepared=None,
     contacts_2d=False,
 ):
-    """The batched restarts of one camera set-up: the best one and the spreads. `prepared`:
-    {focal: (lift, floor)} of `_floor_lift` on these frames, not lifted again."""
+    """The batched restarts of one camera set-up: the best one and the spreads. `noise_px`:
+    (P,) `keypoint_noise_px` of the whole clip (not of these frames, which may be strided).
+    `prepared`: {focal: (lift, floor)} of `_floor_lift` on these frames, not lifted again."""
     W, H = size
     T0, P = x2d.shape[:2]
     Tp = -(-T0 // _PAD_FRAMES) * _PAD_FRAMES
@@ -1026,7 +1069,12 @@ def _run(
     c = np.asarray([W / 2.0, H / 2.0], np.float32)
     uv_unit = 0.01 * float(np.hypot(W, H))
     height_px = np.array([_person_height_px(x2d[:, p], valid_p[:, p]) for p in range(P)])
-    sigma_px = np.maximum(SIGMA_2D * height_px, 1.0).astype(np.float32)
+    sigma = np.where(
+        np.isfinite(noise_px),
+        np.maximum(SIGMA_2D / NOMINAL_NOISE * noise_px, MIN_SIGMA_2D * height_px),
+        SIGMA_2D * height_px,
+    )
+    sigma_px = np.maximum(sigma, 1.0).astype(np.float32)
     still = still_2d(x2d, valid_p, height_px) * np.float32(contacts_2d)
     span = np.zeros((Tp, P), bool)
     for p in range(P):
