@@ -14,8 +14,8 @@ epoch_jax/pretrained/MODEL_CARD.md).
 Clips: the val split (subject 7, walking) and the unseen motion of `bodies.py
 --make-holdout` (`bodies.UNSEEN_MOTION`: sitting, bending, washing), windows of up to
 `--frames` frames at the file's 20 fps, alternating val / unseen. Each through its own random
-camera: field of view 50-80 deg across the image's long side, 1.0-1.8 m above the floor
-under the person (`floor_z`), pitch -15..+10 deg (> 0 looks down), roll N(0, 2 deg),
+camera: field of view 50-80 deg across the image's long side, 1.0-1.8 m above the ground
+(`floor_z`), pitch -15..+10 deg (> 0 looks down), roll N(0, 2 deg),
 2.5-7 m from the clip's mean root, any azimuth, portrait (1080 x 1920) and landscape
 (1920 x 1080) alternating. 2D by the detector route: the COCO-17 keypoints of the 3D poses
 (`keypoints.coco17_from_h36m`) projected, plus isotropic noise of 0.6% of the person's height
@@ -98,9 +98,10 @@ def clips(path: str, n: int, frames: int) -> list[tuple[str, np.ndarray]]:
 
 
 def floor_z(poses: np.ndarray) -> float:
-    """The z (mm) of the floor under a clip's (T, 17, 3) world poses: the lower ankle's 5th
-    percentile less the ankle joint's height over a floor (`video_refine.ANKLE_MM`, measured on
-    this dev set's still ankles)."""
+    """The z (mm) of the ground under a clip's (T, 17, 3) world poses, the lowest floor the
+    person stands on (the one a phone's filmer stands on; the person may climb above it): the
+    lower ankle's 5th percentile less the ankle joint's height over a floor
+    (`video_refine.ANKLE_MM`, measured on this dev set's still ankles)."""
     lower = poses[:, list(video_refine.FEET), 2].min(-1)
     return float(np.percentile(lower, 5.0)) - video_refine.ANKLE_MM
 
@@ -113,8 +114,8 @@ def random_camera(rng, poses: np.ndarray, k: int, pan_deg: float = 0.0):
     height, pitch = rng.uniform(1000.0, 1800.0), rng.uniform(-15.0, 10.0)
     roll, dist, az = rng.normal(0.0, 2.0), rng.uniform(2500.0, 7000.0), rng.uniform(0, 2 * np.pi)
     root = poses[:, 0].mean(0)
-    # The height is above the floor the person stands on: the mocap's z = 0 need not be it
-    # (CMU 01_08, a playground, starts on the ground 1 m below a platform at z = 0).
+    # The height is above the ground: the mocap's z = 0 need not be it (CMU 01_08, a
+    # playground, has its z = 0 on a platform 1 m above the ground).
     height_z = height + floor_z(poses)
     T = len(poses)
     pans = np.radians(np.linspace(-pan_deg / 2, pan_deg / 2, T)) if pan_deg else np.zeros(1)
