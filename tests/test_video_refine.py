@@ -254,6 +254,22 @@ def test_pitch_from_the_feet_below_a_known_or_usual_camera_height(clip, monkeypa
     assert abs(math.degrees(up_pitch) + TRUE["pitch"]) < 0.5
 
 
+def test_the_pitch_prior_takes_the_ground_under_people_on_a_platform(clip, monkeypatch):
+    """The truth's first 10 frames (feet that cover no ground) under TRUE's camera, 30% of them
+    on the ground and the rest on a platform 600 mm up: with the height given, the pitch
+    prior puts that height under the lowest feet (the ground the filmer stands on); the
+    walk's floor percentile (the 60th) would take the platform and tilt the camera ~7 deg."""
+    gt = np.repeat(clip["poses"][:10], 5, 0)  # 50 frames, still-ish feet
+    gt[15:, :, 2] += 600.0
+    lifted = np.asarray(camera.to_camera_frame(gt, _camera(gt)), np.float64)
+    roll = math.radians(TRUE["roll"])
+    pitch = video_refine.pitch_from_height([lifted], roll, TRUE["height"])[0]
+    assert abs(math.degrees(pitch) - TRUE["pitch"]) < 1.0, math.degrees(pitch)
+    monkeypatch.setattr(video_refine, "PRIOR_FEET_PERCENTILE", 60.0)
+    pitch60 = video_refine.pitch_from_height([lifted], roll, TRUE["height"])[0]
+    assert abs(math.degrees(pitch60) - TRUE["pitch"]) > 4.0, math.degrees(pitch60)
+
+
 def test_the_focal_length_search_reports_its_restarts_and_spread(clip):
     res = epoch_jax.refine_video(
         clip["x2d"][:, None], clip["conf"][:, None], SIZE, fps=FPS, estimate_focal=True

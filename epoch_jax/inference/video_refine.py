@@ -143,6 +143,14 @@ PRIOR_HEIGHT_MM = 1500.0
 SIGMA_PRIOR_HEIGHT_MM = 300.0
 SIGMA_PRIOR_PITCH_DEG = 10.0
 PITCH_GRID_DEG = 0.25  # the pitch's resolution in `pitch_from_height`'s search
+# There the ground is the 80th percentile of the lower ankle's depth below the camera (the
+# lowest fifth of the feet; averaged over 9 frames first, against the lift's depth noise):
+# people on these clips climb onto things and the phone's holder stands on the ground. On the
+# tuning draws (seeds 1 / 2) against the 60th percentile of a walk's floor: world error 38.33
+# / 43.60 -> 37.94 / 43.30 mm, the unseen clips' pitch 1.70 / 3.80 -> 1.45 / 3.31 deg off at
+# the median; the 90th and 97th gave the pitch closer still but the spine leaned more.
+PRIOR_FEET_PERCENTILE = 80.0
+PRIOR_FEET_SMOOTH = 4
 # With the camera height given, what is left is the lifted feet's depth: at the true pitch
 # the floor under them was a median 69 mm off the true height on the tuning draw of
 # `benchmarks/video.py` (the twin's lifts; 330 and 1,000 mm on two unseen seated windows).
@@ -569,14 +577,17 @@ def initial_floor(lifts: list, pitch=None, roll=None, height=None):
     return p_est, r_est, float(height)
 
 
-def floor_height(lifts: list, ups: np.ndarray) -> np.ndarray:
+def floor_height(lifts: list, ups: np.ndarray, percentile: float = 60.0, smooth: int = 0):
     """(G,) mm: the camera's height above the floor under the feet of `lifts` (each person's
     (N, 17, 3) camera-frame frames) for each candidate up direction `ups` (3, G): the 60th
     percentile of each frame's lower ankle below the camera, plus `ANKLE_MM` (at most one foot
-    is in the air at a time when walking)."""
-    feet = np.concatenate([np.asarray(lp, np.float64)[:, list(FEET)] for lp in lifts if len(lp)])
+    is in the air at a time when walking). `percentile`, `smooth`: another percentile, of the
+    feet averaged over 2 smooth + 1 frames first (a high percentile would pick the lift's
+    depth noise)."""
+    feet = [np.asarray(lp, np.float64)[:, list(FEET)] for lp in lifts if len(lp)]
+    feet = np.concatenate([_smooth(f, smooth) if smooth else f for f in feet])
     below = np.max(-(feet @ ups), axis=1)  # (N, G): the lower ankle's depth below the camera
-    return np.percentile(below, 60.0, axis=0) + ANKLE_MM
+    return np.percentile(below, percentile, axis=0) + ANKLE_MM
 
 
 def pitch_from_height(lifts: list, roll: float, height=None) -> tuple[float, ...]:
@@ -585,9 +596,10 @@ def pitch_from_height(lifts: list, roll: float, height=None) -> tuple[float, ...
 
     A camera pitched down sees the floor under feet at a given place as nearer to it: under
     pitch p the feet of `lifts` (camera frame) lie `floor_height` below the camera, h(p),
-    which grows with the feet's distance times p. The pitch minimises
-    `((h(p) - h0) / sigma_h)^2 + (p / SIGMA_PRIOR_PITCH_DEG)^2` over a grid within
-    `MAX_FLOOR_TILT_DEG`: h0, sigma_h the phone's usual height (`PRIOR_HEIGHT_MM`,
+    which grows with the feet's distance times p; the ground is where the lowest feet are
+    (`PRIOR_FEET_PERCENTILE`: people climb onto things, the filmer stands on the ground).
+    The pitch minimises `((h(p) - h0) / sigma_h)^2 + (p / SIGMA_PRIOR_PITCH_DEG)^2` over a
+    grid within `MAX_FLOOR_TILT_DEG`: h0, sigma_h the phone's usual height (`PRIOR_HEIGHT_MM`,
     `SIGMA_PRIOR_HEIGHT_MM`), or a given `height` (mm) within `SIGMA_FEET_HEIGHT_MM`. `roll`
     (rad) is held. sigma: the pitch's posterior standard deviation from the cost's curvature
     at its minimum (how well the feet and the priors determine it), and the height's through
@@ -595,7 +607,7 @@ def pitch_from_height(lifts: list, roll: float, height=None) -> tuple[float, ...
     """
     grid = np.radians(np.arange(-MAX_FLOOR_TILT_DEG, MAX_FLOOR_TILT_DEG + 1e-9, PITCH_GRID_DEG))
     ups = np.stack([up_vector(g, roll) for g in grid], axis=1)
-    h = floor_height(lifts, ups)
+    h = floor_height(lifts, ups, PRIOR_FEET_PERCENTILE, PRIOR_FEET_SMOOTH)
     h0, sigma_h = (
         (PRIOR_HEIGHT_MM, SIGMA_PRIOR_HEIGHT_MM)
         if height is None
