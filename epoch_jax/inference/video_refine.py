@@ -827,8 +827,7 @@ def refine_video(
     if result is not None:
         result["held"] = set(result["held"]) | held
     out = _assemble(result, people, x2d, valid, (W, H), params, assumed, given, warnings)
-    out.keypoint_noise_px = noise.astype(np.float32)
-    return out
+    return dataclasses.replace(out, keypoint_noise_px=noise.astype(np.float32))
 
 
 def _refine(
