@@ -30,7 +30,7 @@ STANDING = np.array(
 # 2 shared cores; a jitted function compiles once per input shape.
 L = SimpleNamespace(**{n: jax.jit(getattr(losses, n)) for n in (
     "l2d", "l3d", "deformation_loss", "supervised_loss", "bone_ratios", "bone_ratio_loss",
-    "body_normal", "limb_fold", "limbs_loss",
+    "body_normal", "limb_fold", "limbs_loss", "knee_hyperextension",
 )})  # fmt: skip
 
 
@@ -185,6 +185,49 @@ def test_limbs_loss_is_invariant_to_pose_placement():
     np.testing.assert_allclose(L.limbs_loss(moved), L.limbs_loss(pose), rtol=1e-4)
 
 
+def test_knee_hyperextension_hand_cases():
+    # Right knee; the shin 30 deg off the vertical thigh: behind it (natural), in front of it
+    # (bent backwards), straight. sin 30 = 0.5 about the hip line.
+    s, c = 0.5 * 450, np.sqrt(3) / 2 * 450
+    natural = _pose(j3=(100, -s, 550 - c))
+    backwards = _pose(j3=(100, s, 550 - c))
+    np.testing.assert_allclose(L.knee_hyperextension(natural), [-0.5, 0.0], atol=1e-6)
+    np.testing.assert_allclose(L.knee_hyperextension(backwards), [0.5, 0.0], atol=1e-6)
+    np.testing.assert_allclose(L.knee_hyperextension(_pose()), [0.0, 0.0], atol=1e-6)
+    # Seated: the left thigh forward and level, the shin straight down (a right angle).
+    seated = _pose(j5=(-100, 450, 1000), j6=(-100, 450, 550))
+    np.testing.assert_allclose(L.knee_hyperextension(seated), [0.0, -1.0], atol=1e-6)
+
+
+def test_knee_hyperextension_holds_when_the_spine_bends_where_limb_fold_does_not():
+    # Bent over 90 deg in a crouch: the spine, head and arms turned forward about the hips;
+    # the thighs 45 deg forward and down, the shins straight down (knees bent 45 deg, the
+    # natural way).
+    d = 450 / np.sqrt(2)
+    pose = np.array(
+        _pose(j2=(100, d, 1000 - d), j3=(100, d, 550 - d), j5=(-100, d, 1000 - d),
+              j6=(-100, d, 550 - d))
+    )  # fmt: skip
+    upper = [7, 8, 9, 10, 11, 12, 13, 14, 15, 16]
+    rel = pose[upper] - pose[0]
+    pose[upper] = pose[0] + np.stack([rel[:, 0], rel[:, 2], -rel[:, 1]], -1)  # up -> forward
+    pose = jnp.asarray(pose)
+    np.testing.assert_allclose(L.knee_hyperextension(pose), [-np.sqrt(0.5)] * 2, atol=1e-6)
+    # limb_fold measures them against the hips-spine normal, which now points down: both
+    # knees "fold the wrong way" by 1 - cos 45 deg.
+    np.testing.assert_allclose(L.limb_fold(pose)[:2], [1 - np.sqrt(0.5)] * 2, atol=1e-6)
+
+
+def test_knee_hyperextension_is_invariant_to_pose_placement():
+    pose = _random_poses(4, seed=5)
+    moved = 1.3 * camera.rotate_about_vertical(pose, 0.7) + jnp.array([400.0, 90.0, -30.0])
+    tilt = jnp.asarray(camera.rot_x(0.4), jnp.float32)
+    tilted = jnp.einsum("ij,...j->...i", tilt, moved)
+    np.testing.assert_allclose(
+        L.knee_hyperextension(tilted), L.knee_hyperextension(pose), atol=1e-5
+    )
+
+
 def test_losses_gradients():
     with jax.enable_x64(True):
         pose = jnp.asarray(STANDING + np.random.default_rng(3).normal(0, 80, (17, 3)), jnp.float64)
@@ -196,6 +239,7 @@ def test_losses_gradients():
         def terms(y):
             return jnp.stack([
                 losses.limbs_loss(y),
+                jnp.sum(losses.knee_hyperextension(y)),
                 losses.bone_ratio_loss(y),
                 losses.l3d(y[0], y[1]),
                 losses.deformation_loss(y, pair[::-1]),

@@ -17,7 +17,7 @@ from epoch_jax.data import cameras
 from epoch_jax.geometry import camera, skeleton
 from epoch_jax.geometry.camera import Camera
 from epoch_jax.inference import video_refine
-from epoch_jax.objectives import metrics
+from epoch_jax.objectives import losses, metrics
 
 SIZE = (1920, 1080)
 FPS = 20.0
@@ -487,3 +487,47 @@ def test_someone_bending_in_place_is_not_pulled_upright(clip):
     )
     assert abs(bent - 40.0) < 1.0
     assert lean(on.pose_world[:, 0]) + 2.0 < lean(off.pose_world[:, 0]) < bent
+
+
+def test_the_joint_limits_keep_hands_behind_the_head(clip, monkeypatch):
+    """The knees' hinge test holds in any posture (`losses.knee_hyperextension`): a person
+    standing with both hands behind the head (the forearms behind the raised upper arms, which
+    `losses.limb_fold` counts as elbows folding the wrong way), lifted exactly (an oracle
+    lifter), keeps their forearms where the refinement without the term puts them. Under
+    `limb_fold` the forearms turned 15 deg further off."""
+    pose = clip["poses"][:1].copy()
+    forward = np.asarray(losses.body_normal(pose[0]), np.float64)
+    forward[2] = 0.0
+    forward /= np.linalg.norm(forward)
+    up = np.array([0.0, 0.0, 1.0])
+    for shoulder, elbow, wrist in ((11, 12, 13), (14, 15, 16)):
+        pose[0, elbow] = pose[0, shoulder] + 280.0 * up
+        pose[0, wrist] = pose[0, elbow] + 250.0 * (up - forward) / math.sqrt(2.0)
+    assert np.all(np.asarray(losses.limb_fold(pose[0]))[2:] > 0.7)
+    seq = np.repeat(pose, len(clip["poses"]), 0)
+    cam = _camera(clip["poses"])
+    x2d = np.asarray(camera.project(seq, cam), np.float32)
+    x2d = x2d + np.random.default_rng(0).normal(0, 2.0, x2d.shape).astype(np.float32)
+    conf = np.full(x2d.shape[:2], 0.9, np.float32)
+    truth = np.asarray(camera.to_camera_frame(seq, cam), np.float32)
+
+    def oracle(params, x, valid, cam):
+        return np.where(valid[..., None, None], truth[:, None], np.nan).astype(np.float32)
+
+    monkeypatch.setattr(video_refine, "_lift", oracle)
+
+    def forearm_error(world):
+        err = []
+        for elbow, wrist in ((12, 13), (15, 16)):
+            a, b = world[:, wrist] - world[:, elbow], seq[:, wrist] - seq[:, elbow]
+            cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+            err.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+        return np.asarray(err)
+
+    on = epoch_jax.refine_video(x2d[:, None], conf[:, None], SIZE, fps=FPS, **GIVEN)
+    off = epoch_jax.refine_video(
+        x2d[:, None], conf[:, None], SIZE, fps=FPS, weights={"limbs": 0.0}, **GIVEN
+    )
+    np.testing.assert_allclose(
+        forearm_error(on.pose_world[:, 0]), forearm_error(off.pose_world[:, 0]), atol=1.0
+    )

@@ -58,6 +58,10 @@ LIMBS: tuple[tuple[int, int, int], ...] = ((1, 2, 3), (4, 5, 6), (11, 12, 13), (
 # the knees use the mirrored inequality. +1: penalise P - D > 0; -1: penalise D - P > 0.
 LIMB_FOLD_SIGN: tuple[float, ...] = (-1.0, -1.0, 1.0, 1.0)
 
+# The legs as (hip, knee, ankle), right and left: the knees' hinge test (`knee_hyperextension`
+# in losses).
+LEGS: tuple[tuple[int, int, int], ...] = LIMBS[:2]
+
 # Joints spanning the hips-spine plane of the limbs loss. The paper writes its normal as
 # N = A x B; with B = right hip -> left hip ("hips") and A = pelvis -> thorax ("spine") it is
 # N = B x A that points forward

@@ -22,8 +22,8 @@ lifts. Unknowns and terms (docs/video_refine.md argues each):
 - terms: Geman-McClure 2D reprojection weighted by confidence (filled joints x `FILLED_WEIGHT`)
   on the scale of each person's keypoint noise, measured on the clip (`keypoint_noise_px`);
   the bone directions near LiftNet's (it resolves depth); Charbonnier acceleration; joint
-  limits (a knee or elbow that folds the wrong way, `losses.limb_fold`) and an upright spine
-  (gravity; for people who walk a flat floor only); the floor: a foot in contact is at
+  limits (a knee bent backwards about the hip line, `losses.knee_hyperextension`) and an
+  upright spine (gravity; for people who walk a flat floor only); the floor: a foot in contact is at
   ankle height above it and does not slide; no foot below the floor. Contacts come first
   from the lift under the initial floor (`initial_contacts`), then, halfway through the
   steps, from the refined 3D.
@@ -381,8 +381,8 @@ def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
     # Charbonnier (quadratic for jitter, linear for a heel strike's true spike).
     rho = 2.0 * (jnp.sqrt(1.0 + jnp.sum(acc**2, -1)) - 1.0)
     eacc = jnp.sum(aw * rho) / jnp.maximum(jnp.sum(aw) * 17.0, 1.0)
-    fold = jax.nn.relu(losses.limb_fold(joints)) / 0.1  # (T, P, 4)
-    elimb = jnp.sum(frame_w[..., None] * fold**2) / jnp.maximum(jnp.sum(frame_w) * 4.0, 1.0)
+    fold = jax.nn.relu(losses.knee_hyperextension(joints)) / 0.1  # (T, P, 2)
+    elimb = jnp.sum(frame_w[..., None] * fold**2) / jnp.maximum(jnp.sum(frame_w) * 2.0, 1.0)
     # Only the feet and the spine's ends are needed in the world: 4 of 17 joints per step.
     key = jnp.stack([joints[:, :, j] for j in (*FEET, skeleton.ROOT, skeleton.NECK)], 2)
     key = _world(key, cam)

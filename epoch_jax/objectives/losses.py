@@ -65,6 +65,7 @@ _BONE_PARENTS = np.asarray(skeleton.BONE_PARENTS, np.int32)
 _LEFT_BONES = np.asarray([j - 1 for j in skeleton.JOINTS_LEFT], np.int32)
 _RIGHT_BONES = np.asarray([j - 1 for j in skeleton.JOINTS_RIGHT], np.int32)
 _LIMBS = np.asarray(skeleton.LIMBS, np.int32)  # (L, 3) proximal, middle, distal joints
+_LEGS = np.asarray(skeleton.LEGS, np.int32)  # (2, 3) hip, knee, ankle
 
 
 def _check(name: str, x: jax.Array, dim: int) -> jax.Array:
@@ -286,6 +287,26 @@ def limb_fold(y: jax.Array) -> jax.Array:
     proximal = jnp.sum(n * _unit(b - a), axis=-1)
     distal = jnp.sum(n * _unit(c - b), axis=-1)
     return jnp.asarray(skeleton.LIMB_FOLD_SIGN, y.dtype) * (proximal - distal)
+
+
+def knee_hyperextension(y: jax.Array) -> jax.Array:
+    """(..., J, 3) -> (..., 2) how far each knee (right, left: `skeleton.LEGS`) bends the wrong
+    way: the sine of its bend about the hip line, unit(thigh) x unit(shin) . unit(right hip ->
+    left hip), negated. A knee bent the natural way (the shin behind the thigh) is negative, a
+    straight one 0, one bent backwards positive.
+
+    The knee is a hinge whose axis the hip's limited rotation keeps near the hip line, so the
+    test holds in any posture: sitting, climbing, bending over. `limb_fold` measures the
+    limbs against the hips-spine normal instead, which turns with the spine; on the CMU dev
+    motion the truth "violates" it in 41-90% of the frames of climbing and up to 20% of
+    bending over (mostly the elbows, whose hinge the upper arm's free twist can point
+    anywhere), while this test is positive in 0.3% of its frames (BENCHMARKS.md, "Video
+    refinement")."""
+    y = _check("y", y, 3)
+    axis = _unit(y[..., skeleton.HIPS[1], :] - y[..., skeleton.HIPS[0], :])
+    hip, knee, ankle = (y[..., _LEGS[:, k], :] for k in range(3))
+    bend = jnp.cross(_unit(knee - hip), _unit(ankle - knee))
+    return -jnp.sum(bend * axis[..., None, :], axis=-1)
 
 
 def limb_fold_paper(y: jax.Array, unit_mm: float = MM_PER_M) -> jax.Array:
