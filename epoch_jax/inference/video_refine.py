@@ -381,8 +381,8 @@ def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
     # Charbonnier (quadratic for jitter, linear for a heel strike's true spike).
     rho = 2.0 * (jnp.sqrt(1.0 + jnp.sum(acc**2, -1)) - 1.0)
     eacc = jnp.sum(aw * rho) / jnp.maximum(jnp.sum(aw) * 17.0, 1.0)
-    fold = jax.nn.relu(losses.knee_hyperextension(joints)) / 0.1  # (T, P, 2)
-    elimb = jnp.sum(frame_w[..., None] * fold**2) / jnp.maximum(jnp.sum(frame_w) * 2.0, 1.0)
+    bent_back = jax.nn.relu(losses.knee_hyperextension(joints)) / 0.1  # (T, P, 2)
+    elimb = jnp.sum(frame_w[..., None] * bent_back**2) / jnp.maximum(jnp.sum(frame_w) * 2.0, 1.0)
     # Only the feet and the spine's ends are needed in the world: 4 of 17 joints per step.
     key = jnp.stack([joints[:, :, j] for j in (*FEET, skeleton.ROOT, skeleton.NECK)], 2)
     key = _world(key, cam)

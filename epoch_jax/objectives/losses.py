@@ -297,10 +297,9 @@ def knee_hyperextension(y: jax.Array) -> jax.Array:
 
     The knee is a hinge whose axis the hip's limited rotation keeps near the hip line, so the
     test holds in any posture: sitting, climbing, bending over. `limb_fold` measures the
-    limbs against the hips-spine normal instead, which turns with the spine; on the CMU dev
-    motion the truth "violates" it in 41-90% of the frames of climbing and up to 20% of
-    bending over (mostly the elbows, whose hinge the upper arm's free twist can point
-    anywhere), while this test is positive in 0.3% of its frames (BENCHMARKS.md, "Video
+    limbs against the hips-spine normal instead, which turns with the spine, and true poses
+    of climbing and bending over break it (mostly at the elbows, whose hinge the upper arm's
+    free twist can point anywhere); this test they keep (BENCHMARKS.md, "Video
     refinement")."""
     y = _check("y", y, 3)
     axis = _unit(y[..., skeleton.HIPS[1], :] - y[..., skeleton.HIPS[0], :])
