@@ -742,7 +742,12 @@ def refine_video(
         restarts); off by default: on no clip of `benchmarks/video.py` did they agree
         (docs/video_refine.md), so the focal length is assumed (`ASSUMED_FOV_DEG`) unless
         `fov_deg` gives it, and the refinement runs once.
-      steps, weights, restart_fov_deg: the optimisation (module constants by default).
+      steps, restart_fov_deg: the optimisation (module constants by default).
+      weights: {term: weight} over `WEIGHTS`, entry by entry. Pass only the terms you change:
+        an "upright" entry holds that term at its value on every clip, where by default the
+        floor checks turn it off for people who do not walk a flat floor (so a copy of the
+        whole of `WEIGHTS` turns it back on for them). The floor terms are off without a
+        flat floor whatever `weights` says.
     Returns:
       a `RefinedVideo`.
     """
