@@ -36,6 +36,12 @@ from epoch_jax.runtime.run_files import restore_run
 # variables `{"params": ...}` (models/loaded.py, the one parameter pytree of a loaded network).
 LiftNetParams = LoadedNetwork
 
+# Poses per compiled batch where the readers lift host data (`lift_batches`): one compiled
+# shape for a photo and a long video alike. Larger batches dispatch less but round the lifts
+# differently, which the video refinement's solve can amplify (BENCHMARKS.md, "lift_video's
+# speed"): a change here is a change of the refined results.
+HOST_BATCH = 128
+
 
 def liftnet_params(params: Any, model_config: dict) -> LoadedNetwork:
     """The `LiftNetParams` of a `params` collection (nested dicts of arrays) and `LiftNet`

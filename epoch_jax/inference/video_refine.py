@@ -420,11 +420,15 @@ def _solve(theta0, data, given, fixed, contact0, weights, groups, steps, fps):
     schedule = optax.cosine_decay_schedule(LEARNING_RATE, steps, alpha=0.05)
     opt = optax.adam(schedule)
 
+    # Jitted inner functions: the two scans share one trace of the step, and the two forward
+    # passes one of the loss (tracing was a second of a 10,000-frame run); XLA inlines them.
+    @jax.jit
     def loss_fn(theta, contact):
         return _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights)
 
     grad_fn = jax.grad(lambda th, ct: loss_fn(th, ct)[0])
 
+    @jax.jit
     def run(carry, _):
         theta, state, contact = carry
         updates, state = opt.update(grad_fn(theta, contact), state, theta)
@@ -699,7 +703,7 @@ def _lift(params, x2d, valid, cam) -> np.ndarray:
     """(T, P, 17, 3) camera-frame lifts of the valid poses (NaN elsewhere)."""
     out = np.full((*x2d.shape[:-1], 3), np.nan, np.float32)
     if valid.any():
-        world = lifter.lift_batches(params, x2d[valid], cam, 128)
+        world = lifter.lift_batches(params, x2d[valid], cam, lifter.HOST_BATCH)
         out[valid] = np.asarray(camera.to_camera_frame(world, cam), np.float32)
     return out
 
