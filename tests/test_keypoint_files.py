@@ -127,6 +127,18 @@ def test_openpose_coco18_is_read_in_the_coco17_order(tmp_path):
         ('[{"image_id": 1, "keypoints": [1, 2, 3]}]', "[0].keypoints"),
         ('[{"image_id": 1, "keypoints": [' + ", ".join(["NaN"] * 51) + "]}]", "<file>"),
         ('[{"keypoints": []}]', "[0].image_id"),
+        # Not numbers, whatever the rest: a JSON true (a bool, not 1), a string, a list.
+        (
+            '[{"image_id": 1, "keypoints": ' + json.dumps([1.0] * 50 + [True]) + "}]",
+            "[0].keypoints",
+        ),
+        ('[{"image_id": 1, "keypoints": ' + json.dumps(["1"] + [1.0] * 50) + "}]", "[0].keypoints"),
+        ('[{"image_id": 1, "keypoints": ' + json.dumps([[1.0]] * 51) + "}]", "[0].keypoints"),
+        # Over float64's range: json's reading (orjson refuses the number) is inf.
+        (
+            '[{"image_id": 1, "keypoints": ' + json.dumps([1.0] * 51) + ', "score": 1e400}]',
+            "[0].score",
+        ),
         (
             '[{"image_id": 1, "keypoints": ' + json.dumps([1.0] * 51) + ', "score": "x"}]',
             "[0].score",
@@ -159,6 +171,16 @@ def test_bad_openpose_files_name_the_file_and_field(tmp_path, content, field):
     with pytest.raises(DatasetFormatError, match=r"75 \(25 keypoints x 3\)|people|JSON") as err:
         keypoint_files.read_openpose_json(tmp_path)
     assert err.value.field == field and str(path) in str(err.value)
+
+
+def test_coco_results_with_a_byte_order_mark_are_read(tmp_path):
+    # Windows tools may start UTF-8 with a BOM; orjson (the fast reader) refuses it, json reads.
+    path = tmp_path / "bom.json"
+    text = json.dumps([{"image_id": 3, "keypoints": [2.0] * 51, "score": 0.5}])
+    path.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    people = keypoint_files.read_coco_results(path)
+    assert list(people) == [3] and people[3][0].score == 0.5
+    np.testing.assert_array_equal(people[3][0].kp, np.full((17, 2), 2.0, np.float32))
 
 
 def test_missing_files_are_not_found_errors(tmp_path):

@@ -36,7 +36,7 @@ from epoch_jax.apps import lift_video
 from epoch_jax.data.keypoint_files import Person
 from epoch_jax.geometry import camera, keypoints, skeleton
 from epoch_jax.geometry.camera import Camera
-from epoch_jax.inference import in_the_wild
+from epoch_jax.inference import in_the_wild, video_people
 from epoch_jax.motion import animation
 from epoch_jax.runtime import cli
 from tests import script_modules
@@ -222,6 +222,38 @@ def test_frame_index_and_person_choice(clip):
     assert in_the_wild.parse_person(" Score ") == "score" and in_the_wild.parse_person("2") == 2
     with pytest.raises(ValueError, match="--person: expected largest, score or an index"):
         in_the_wild.parse_person("-1")
+
+
+def test_person_sizes_of_a_whole_video_match_one_person_at_a_time(clip):
+    kp, conf, _ = clip
+    # By hand: a 30 x 40 px box of the visible joints (a far joint below min_conf is left out).
+    box = np.tile(np.float32([100.0, 200.0]), (17, 1))
+    box[1], box[2], box[3] = [130.0, 200.0], [100.0, 240.0], [900.0, 900.0]
+    box_conf = np.full(17, 0.9, np.float32)
+    box_conf[3] = 0.1
+    assert in_the_wild.person_size(Person(box, box_conf, 1.0), 0.3) == pytest.approx(1200.0)
+    # Varying people per frame (nobody, one, three); `few` cannot be lifted (size 0).
+    few_conf = np.r_[np.ones(2), np.zeros(15)].astype(np.float32)
+    frames = [[], [Person(kp[0], conf[0], 0.2)]]
+    frames += [
+        [Person(kp[t] * 0.5, conf[t], 0.9), Person(kp[t] * 3.0, few_conf, 1.0),
+         Person(kp[t], conf[t], 0.1 * t)]
+        for t in range(1, 5)
+    ]  # fmt: skip
+    flat = [p for people in frames for p in people]
+    sizes = in_the_wild.person_sizes(
+        np.stack([p.kp for p in flat]), np.stack([p.conf for p in flat]), 0.3
+    )
+    np.testing.assert_array_equal(sizes, [in_the_wild.person_size(p, 0.3) for p in flat])
+    assert sizes[2] == 0.0 and sizes[1] > 0.0  # `few`; the half-size one beside it
+    for how in ("largest", "score", 0, 2):
+        _, _, person, score = video_people.choose(frames, how, 0.3)
+        want = [in_the_wild.select_person(people, how, 0.3) for people in frames]
+        assert person.tolist() == [-1 if i is None else i for i in want], how
+        chosen = person >= 0
+        assert np.isnan(score[~chosen]).all()
+        want_scores = [frames[t][person[t]].score for t in np.flatnonzero(chosen)]
+        np.testing.assert_array_equal(score[chosen], np.float32(want_scores))
 
 
 def _exit_message(capfd, argv) -> str:

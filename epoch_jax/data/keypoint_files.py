@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import orjson
 
 from epoch_jax.data.errors import DatasetFormatError, DatasetNotFoundError
 from epoch_jax.geometry import keypoints
@@ -45,9 +46,16 @@ class Person(NamedTuple):
 def _load_json(path: Path, what: str, layout: str, source: str):
     if not path.is_file():
         raise DatasetNotFoundError(what, path, layout, source)
+    data = path.read_bytes()
+    try:
+        # orjson: strict JSON (no NaN / Infinity), ~4x faster than json on a long video's
+        # detections (BENCHMARKS.md, "lift_video's speed").
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        pass  # json names what is wrong, and reads a file that starts with a UTF-8 BOM
     try:
         # parse_constant: JSON has no NaN; Python's json accepts "NaN" / "Infinity" unless told.
-        return json.loads(path.read_text(), parse_constant=_reject_constant)
+        return json.loads(data.decode("utf-8-sig"), parse_constant=_reject_constant)
     except _NonFinite as err:
         raise DatasetFormatError(path, "<file>", f"non-finite number {err} in the JSON") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -62,11 +70,13 @@ def _reject_constant(name: str):
     raise _NonFinite(name)
 
 
+_NUMBER_TYPES = frozenset((int, float))  # what JSON numbers parse to (bool is neither)
+
+
 def _triplets(path: Path, field: str, values, allowed: tuple[int, ...]) -> np.ndarray:
     """A flat [x, y, c] * K list -> (K, 3) float32, K in `allowed`."""
-    if not isinstance(values, list) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in values
-    ):
+    # The set of the values' types, not an isinstance per value: 3x faster on long files.
+    if not isinstance(values, list) or not set(map(type, values)) <= _NUMBER_TYPES:
         raise DatasetFormatError(path, field, "expected a flat list of numbers [x, y, c, ...]")
     if len(values) % 3 or len(values) // 3 not in allowed:
         want = " or ".join(f"{3 * k} ({k} keypoints x 3)" for k in allowed)

@@ -40,7 +40,7 @@ from epoch_jax.runtime.errors import ConfigError, MissingFileError
 from epoch_jax.runtime.run_files import CheckpointError
 
 # Poses per compiled batch: the conversion and the lift are padded to it (one compile each).
-BATCH = 128
+BATCH = lifter.HOST_BATCH
 PERSON_CHOICES = ("largest", "score")
 LIFTNET_HINT = "python train.py --model=liftnet --workdir={workdir}"
 
@@ -96,12 +96,19 @@ def visible(person: Person, min_conf: float) -> np.ndarray:
 def person_size(person: Person, min_conf: float) -> float:
     """Area (px^2) of the bounding box of the person's visible keypoints; 0 when it has fewer
     than `keypoints.MIN_VISIBLE` (such a person cannot be lifted)."""
-    vis = visible(person, min_conf)
-    if vis.sum() < keypoints.MIN_VISIBLE:
-        return 0.0
-    pts = person.kp[vis]
-    extent = pts.max(axis=0) - pts.min(axis=0)
-    return float(extent[0] * extent[1]) + 1e-6  # a collinear person still beats nobody
+    return float(person_sizes(person.kp[None], person.conf[None], min_conf)[0])
+
+
+def person_sizes(kp, conf, min_conf: float) -> np.ndarray:
+    """`person_size` of many people at once: (N, 17, 2) px, (N, 17) -> (N,) px^2 float64 (a
+    video's every detection in one call, not a call per person: 0.3 s of 10,000 frames)."""
+    kp = np.asarray(kp)
+    vis = ~keypoints.missing_keypoints(kp, conf, min_conf, xp=np)
+    lo = np.where(vis[..., None], kp, np.inf).min(axis=-2)
+    hi = np.where(vis[..., None], kp, -np.inf).max(axis=-2)
+    extent = hi - lo
+    area = (extent[..., 0] * extent[..., 1]).astype(np.float64) + 1e-6  # collinear beats nobody
+    return np.where(vis.sum(axis=-1) >= keypoints.MIN_VISIBLE, area, 0.0)
 
 
 def select_person(people: Sequence[Person], how: str | int, min_conf: float) -> int | None:
@@ -110,14 +117,24 @@ def select_person(people: Sequence[Person], how: str | int, min_conf: float) -> 
     `how`: "largest" (`person_size`), "score" (the highest score among the liftable people)
     or an index into `people` (None when there are fewer).
     """
+    if isinstance(how, int) or not people:
+        return choose_index(len(people), how)
+    kp = np.stack([p.kp for p in people])
+    conf = np.stack([p.conf for p in people])
+    return choose_index(
+        len(people), how, person_sizes(kp, conf, min_conf), [p.score for p in people]
+    )
+
+
+def choose_index(n: int, how: str | int, sizes=(), scores=()) -> int | None:
+    """`select_person` of n people with their `person_sizes` and scores already known."""
     if isinstance(how, int):
-        return how if how < len(people) else None
-    sizes = [person_size(p, min_conf) for p in people]
-    liftable = [i for i, s in enumerate(sizes) if s > 0]
+        return how if how < n else None
+    liftable = [i for i in range(n) if sizes[i] > 0]
     if not liftable:
         return None
     if how == "score":
-        return max(liftable, key=lambda i: people[i].score)
+        return max(liftable, key=lambda i: scores[i])
     return max(liftable, key=lambda i: sizes[i])
 
 

@@ -63,11 +63,27 @@ def choose(people_per_frame, how, min_conf: float):
     conf = np.zeros((T, keypoints.NUM_COCO17), np.float32)
     person = np.full(T, -1, np.int64)
     score = np.full(T, np.nan, np.float32)
+    sizes, scores = _sizes_and_scores(people_per_frame, min_conf)
     for t, people in enumerate(people_per_frame):
-        i = in_the_wild.select_person(people, how, min_conf)
+        i = in_the_wild.choose_index(len(people), how, sizes[t], scores[t])
         if i is not None:
             kp[t], conf[t], person[t], score[t] = people[i].kp, people[i].conf, i, people[i].score
     return kp, conf, person, score
+
+
+def _sizes_and_scores(people_per_frame, min_conf: float):
+    """Per frame, its people's `in_the_wild.person_sizes` and scores (lists of (n_t,)), from
+    one call over every detection of the video."""
+    counts = [len(people) for people in people_per_frame]
+    flat = [p for people in people_per_frame for p in people]
+    if not flat:
+        return [np.zeros(0)] * len(counts), [np.zeros(0)] * len(counts)
+    kp = np.stack([p.kp for p in flat])
+    conf = np.stack([p.conf for p in flat])
+    cuts = np.cumsum(counts)[:-1]
+    sizes = np.split(in_the_wild.person_sizes(kp, conf, min_conf), cuts)
+    scores = np.split(np.asarray([p.score for p in flat], np.float64), cuts)
+    return sizes, scores
 
 
 def floor_positions(params, x2d: np.ndarray, cam) -> np.ndarray:
@@ -86,8 +102,9 @@ def track_people(people_per_frame, min_conf: float, floor_of=None) -> np.ndarray
     the liftable people (`in_the_wild.person_size` > 0). `floor_of`: (N, 17, 2) H36M px ->
     (N, 2) mm floor positions (`floor_positions`), handed to the tracker with each person."""
     frames, index = [], []
-    for people in people_per_frame:
-        ok = [i for i, p in enumerate(people) if in_the_wild.person_size(p, min_conf) > 0]
+    sizes, _ = _sizes_and_scores(people_per_frame, min_conf)
+    for people, size in zip(people_per_frame, sizes):
+        ok = [i for i in range(len(people)) if size[i] > 0]
         frames.append([(people[i].kp, in_the_wild.visible(people[i], min_conf)) for i in ok])
         index.append(np.asarray([*ok, -1], np.int64))
     if floor_of is not None and any(frames):
