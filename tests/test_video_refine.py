@@ -531,3 +531,78 @@ def test_the_joint_limits_keep_hands_behind_the_head(clip, monkeypatch):
     np.testing.assert_allclose(
         forearm_error(on.pose_world[:, 0]), forearm_error(off.pose_world[:, 0]), atol=1.0
     )
+
+
+def test_keypoint_jumps_find_a_cut_and_not_fast_motion():
+    """A person 300 px tall walking 1% of their height per frame, cut at frame 30 to 40% of
+    their height away: one jump, at 30. The same person moving 10% of their height every frame
+    (fast, but every frame): none. A frame the person is missing from, filled joints and a
+    clip of one frame: none."""
+    T = 60
+    pose = np.random.default_rng(0).uniform(0.0, 1.0, (17, 2)) * [100.0, 300.0]
+    pose[0], pose[1] = [0.0, 0.0], [0.0, 300.0]  # the height spans 300 px
+    x2d = pose + np.arange(T)[:, None, None] * [3.0, 0.0] + 500.0
+    x2d = x2d + np.random.default_rng(1).normal(0.0, 1.0, x2d.shape)  # ~0.3% noise
+    cut = x2d.copy()
+    cut[30:, :, 0] += 120.0
+    fast = pose + np.arange(T)[:, None, None] * [30.0, 0.0] + 500.0
+    x2d, cut, fast = (a[:, None] for a in (x2d, cut, fast))
+    valid, filled = np.ones((T, 1), bool), np.zeros((T, 1, 17), bool)
+    for a, want in ((x2d, []), (cut, [30]), (fast, [])):
+        jumps = video_refine.keypoint_jumps(a, valid, filled)
+        assert np.flatnonzero(jumps[:, 0]).tolist() == want
+    # Absent at 29: 28 -> 30 is no pair of consecutive frames; filled joints do not count.
+    gap = valid.copy()
+    gap[29] = False
+    assert not video_refine.keypoint_jumps(cut, gap, filled).any()
+    all_filled = filled.copy()
+    all_filled[30] = True
+    assert not video_refine.keypoint_jumps(cut, valid, all_filled).any()
+    assert not video_refine.keypoint_jumps(cut[:1], valid[:1], filled[:1]).any()
+
+
+def test_gradients_and_smoothing_stop_at_a_jump():
+    x = np.array([0.0, 1.0, 3.0, 100.0, 104.0, 110.0])[:, None]  # (T, P=1), a jump at 3
+    link = np.ones((6, 1), np.float32)
+    np.testing.assert_array_equal(
+        video_refine._gradient_within(x, link, np), np.gradient(x, axis=0)
+    )
+    link[3] = 0.0
+    np.testing.assert_allclose(
+        video_refine._gradient_within(x, link, np)[:, 0], [1.0, 1.5, 2.0, 4.0, 5.0, 6.0]
+    )
+    seg = np.cumsum(link[:, 0] == 0)
+    smooth = video_refine._smooth_within(x, seg, 1)[:, 0]
+    np.testing.assert_allclose(smooth, [0.5, 4 / 3, 2.0, 102.0, 314 / 3, 107.0])
+
+
+def test_a_cut_is_not_smoothed_across(clip, monkeypatch):
+    """The walk through the true camera, 1.5 m to the side from frame 26 on (a cut): one line
+    names the frame, and the poses around it are as good as elsewhere; smoothed across (the
+    jump not found) they were half as bad again (PA-MPJPE 51 against 34 mm there)."""
+    poses = clip["poses"].copy()
+    C = 26
+    poses[C:, :, 0] += 1500.0
+    x2d = np.asarray(camera.project(poses, _camera(clip["poses"])), np.float32)
+    x2d = x2d + (clip["x2d"] - np.asarray(camera.project(clip["poses"], _camera(clip["poses"]))))
+    conf = clip["conf"][:, None]
+
+    def near_and_elsewhere(res):
+        pa = np.asarray(metrics.pa_mpjpe(res.pose_world[:, 0], poses))
+        near = np.zeros(len(pa), bool)
+        near[C - 3 : C + 3] = True
+        return float(pa[near].mean()), float(pa[~near].mean())
+
+    res = epoch_jax.refine_video(x2d[:, None], conf, SIZE, fps=FPS, **GIVEN)
+    assert [w for w in res.warnings if "jump" in w] == [
+        "person 0: the keypoints jump at frame 26 (a cut, or the tracker switched people): the "
+        "motion is not smoothed across; one camera for the whole clip"
+    ]
+    near, elsewhere = near_and_elsewhere(res)
+    monkeypatch.setattr(
+        video_refine, "keypoint_jumps", lambda x, valid, f: np.zeros(valid.shape, bool)
+    )
+    across, _ = near_and_elsewhere(
+        epoch_jax.refine_video(x2d[:, None], conf, SIZE, fps=FPS, **GIVEN)
+    )
+    assert near < 1.25 * elsewhere and near < 0.8 * across, (near, elsewhere, across)

@@ -84,6 +84,15 @@ EQUAL_LOSS = 0.02
 # focal length (relative), pitch and roll (deg), height (mm); the issue's accuracy targets.
 DETERMINED = {"focal": 0.10, "pitch": 3.0, "roll": 3.0, "height": 150.0}
 MIN_FRAMES = 3  # a person seen in fewer frames has no velocity or acceleration to refine
+# A jump of the keypoints between two frames (a cut, or a tracker that switched people):
+# the median joint's move at least JUMP_MIN of the person's image height and JUMP_RATIO times
+# the median move over the JUMP_WINDOW frame pairs on either side. Fast motion is fast over
+# several frames; a cut is one frame's. Measured on the CMU dev motion's sequences joined end
+# to end (`benchmarks/lift_video_speed.py`'s clip, BENCHMARKS.md "Video refinement"): real
+# motion's largest ratio 5.9 in 10,000 frames, the joins' median 17.7.
+JUMP_MIN = 0.05
+JUMP_RATIO = 8.0
+JUMP_WINDOW = 10
 MIN_CAMERA_FRAMES = 20  # a shorter clip keeps the assumed camera
 CAMERA_FRAMES = 256  # the restarts see at most this many (evenly strided) frames
 MIN_CONTACT_SHARE = 0.1  # of the frames with a foot standing still: fewer means the camera
@@ -340,21 +349,31 @@ def _slide_axes(floor_on):
     return jnp.stack([1.0, 1.0, 1.0 - jnp.asarray(floor_on, jnp.float32)])
 
 
-def still_2d(x2d: np.ndarray, valid: np.ndarray, height_px: np.ndarray) -> np.ndarray:
+def still_2d(
+    x2d: np.ndarray, valid: np.ndarray, height_px: np.ndarray, link: np.ndarray | None = None
+) -> np.ndarray:
     """(T, P, 2) soft stillness of the ankles in the image: (T, P, 17, 2) px keypoints smoothed
-    over 3 frames, a speed under `STILL_2D` of the person's image height per frame."""
-    feet = _smooth(np.asarray(x2d, np.float64)[:, :, list(FEET)], 1)
-    speed = np.linalg.norm(np.gradient(feet, axis=0), axis=-1) / height_px[None, :, None]
+    over 3 frames, a speed under `STILL_2D` of the person's image height per frame. `link`:
+    (T, P) `_links` (None: every frame follows on from the one before)."""
+    feet = np.asarray(x2d, np.float64)[:, :, list(FEET)]
+    if link is None:
+        feet = _smooth(feet, 1)
+    else:
+        seg = np.cumsum(np.asarray(link) == 0, axis=0)
+        feet = np.stack([_smooth_within(feet[:, p], seg[:, p], 1) for p in range(feet.shape[1])], 1)
+    grad = np.gradient(feet, axis=0) if link is None else _gradient_within(feet, link, np)
+    speed = np.linalg.norm(grad, axis=-1) / height_px[None, :, None]
     still = 1.0 / (1.0 + np.exp(np.minimum((speed - STILL_2D) / (0.25 * STILL_2D), 50.0)))
     return (still * valid[..., None]).astype(np.float32)
 
 
-def _contacts_3d(feet, fps, floor_on=True, still2d=None):
+def _contacts_3d(feet, fps, floor_on=True, still2d=None, link=None):
     """(T, P, 2) soft contacts of the feet from their (T, P, 2, 3) world positions: low and
     still on a floor, still (in 3D) without one; with `still2d` ((T, P, 2), `still_2d`), also
-    a foot still in the image near the floor."""
+    a foot still in the image near the floor. `link` (T, P): `_links` (None: no jumps)."""
     z = feet[..., 2] - ANKLE_MM
-    vel = jnp.gradient(feet, axis=0) * fps * _slide_axes(floor_on)
+    grad = jnp.gradient(feet, axis=0) if link is None else _gradient_within(feet, link, jnp)
+    vel = grad * fps * _slide_axes(floor_on)
     speed = jnp.sqrt(jnp.sum(vel * vel, -1) + 1e-6)
     low = jnp.where(floor_on, jax.nn.sigmoid((CONTACT_HEIGHT_MM - z) / 15.0), 1.0)
     still = jax.nn.sigmoid((CONTACT_SPEED_MM_S - speed) / 50.0)
@@ -377,7 +396,8 @@ def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
     lw = data["valid_w"][..., None]
     elift = jnp.sum(lw * dl) / jnp.maximum(jnp.sum(lw) * dl.shape[-1], 1.0)
     acc = (joints[2:] - 2.0 * joints[1:-1] + joints[:-2]) * fps**2 / SIGMA_ACC_MM_S2
-    aw = (frame_w[2:] * frame_w[1:-1] * frame_w[:-2])[..., None]
+    link = data["link"]  # (T, P) 1 where frame t follows on from frame t - 1 (no jump)
+    aw = (frame_w[2:] * frame_w[1:-1] * frame_w[:-2] * link[2:] * link[1:-1])[..., None]
     # Charbonnier (quadratic for jitter, linear for a heel strike's true spike).
     rho = 2.0 * (jnp.sqrt(1.0 + jnp.sum(acc**2, -1)) - 1.0)
     eacc = jnp.sum(aw * rho) / jnp.maximum(jnp.sum(aw) * 17.0, 1.0)
@@ -394,7 +414,7 @@ def _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights):
         jnp.sum(frame_w) * 2.0, 1.0
     )
     step = (feet[1:] - feet[:-1]) * _slide_axes(data["floor_on"]) * fps / SIGMA_SLIDE_MM_S
-    sw = cw[1:] * cw[:-1]
+    sw = cw[1:] * cw[:-1] * link[1:, :, None]
     # Geman-McClure: a "contact" foot that moves far is a wrong label, not a slide to undo.
     eslide = jnp.sum(sw * _gm(jnp.sum(step**2, -1))) / jnp.maximum(jnp.sum(frame_w) * 2.0, 1.0)
     spine = key[:, :, 3] - key[:, :, 2]
@@ -438,7 +458,7 @@ def _solve(theta0, data, given, fixed, contact0, weights, groups, steps, fps):
     half = steps // 2
     (theta, state, _), _ = jax.lax.scan(run, (theta0, state, contact0), None, length=half)
     _, (_, feet) = loss_fn(theta, contact0)
-    contact = _contacts_3d(feet, fps, data["floor_on"], data["still2d"])
+    contact = _contacts_3d(feet, fps, data["floor_on"], data["still2d"], data["link"])
     (theta, state, _), _ = jax.lax.scan(run, (theta, state, contact), None, length=steps - half)
     return _solution(theta, contact, loss_fn, data, given, fixed, groups, ancestry)
 
@@ -507,6 +527,71 @@ def keypoint_noise_px(x2d: np.ndarray, valid: np.ndarray, filled: np.ndarray) ->
         if a.size:
             out[p] = float(np.median(a)) / (0.6745 * math.sqrt(6.0))
     return out
+
+
+def keypoint_jumps(x2d: np.ndarray, valid: np.ndarray, filled: np.ndarray) -> np.ndarray:
+    """(T, P) bool: frame t's keypoints jumped from frame t - 1's (`JUMP_MIN`, `JUMP_RATIO`:
+    a cut or a switch of people, across which the motion is not smoothed). (T, P, 17, 2) px,
+    `valid` (T, P), `filled` (T, P, 17); only pairs of consecutive frames with the person in
+    both, over the joints detected in both."""
+    T, P = x2d.shape[:2]
+    out = np.zeros((T, P), bool)
+    if T < 2:
+        return out
+    ok = (valid[..., None] & ~filled)[1:] & (valid[..., None] & ~filled)[:-1]  # (T-1, P, 17)
+    move = np.linalg.norm(np.diff(np.asarray(x2d, np.float64), axis=0), axis=-1)
+    move = np.where(ok, move, np.nan)
+    none = ~ok.any(-1)  # no joint seen in both frames: no jump (and no all-NaN median)
+    move[none] = 0.0
+    move = np.where(none, np.nan, np.nanmedian(move, axis=-1))  # (T - 1, P)
+    for p in range(P):
+        m = move[:, p] / _person_height_px(x2d[:, p], valid[:, p])
+        pairs = np.flatnonzero(np.isfinite(m) & (m > JUMP_MIN))
+        for i in pairs:
+            around = np.r_[m[max(0, i - JUMP_WINDOW) : i], m[i + 1 : i + 1 + JUMP_WINDOW]]
+            around = around[np.isfinite(around)]
+            if around.size and m[i] > JUMP_RATIO * max(np.median(around), 1e-6):
+                out[i + 1, p] = True
+    return out
+
+
+def _segments(jumps: np.ndarray) -> np.ndarray:
+    """(T, P) bool `keypoint_jumps` -> (T, P) int: the shot each frame is in (0, 1, ...)."""
+    return np.cumsum(jumps, axis=0)
+
+
+def _smooth_within(x: np.ndarray, segment: np.ndarray, k: int) -> np.ndarray:
+    """`_smooth` of (T, ...) within each run of equal `segment` (T,): not across a jump."""
+    out = np.empty(x.shape, np.float64)
+    cuts = np.flatnonzero(np.diff(segment)) + 1
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(x)]):
+        out[a:b] = _smooth(x[a:b], k)
+    return out
+
+
+def _links(segment: np.ndarray) -> np.ndarray:
+    """(T, P) `_segments` -> (T, P) float32: 1 where frame t follows on from frame t - 1 in
+    the same shot (and at t = 0), 0 at a jump."""
+    link = np.ones(segment.shape, np.float32)
+    link[1:] = segment[1:] == segment[:-1]
+    return link
+
+
+def _gradient_within(x, link, xp):
+    """`xp.gradient(x, axis=0)` of (T, P, ...) with one-sided differences at the frames next
+    to a jump (`link` (T, P) 0 there): the same values where nothing jumps."""
+    central = xp.gradient(x, axis=0)
+    if x.shape[0] < 2:
+        return central
+    step = x[1:] - x[:-1]  # (T - 1, P, ...): frame t - 1 to t
+    zero = xp.zeros_like(x[:1])
+    back = xp.concatenate([zero, step])  # into frame t
+    ahead = xp.concatenate([step, zero])  # out of frame t
+    extra = (slice(None), slice(None)) + (None,) * (x.ndim - 2)
+    ok_back = xp.asarray(link)[extra] > 0
+    ok_ahead = xp.concatenate([xp.asarray(link)[1:], xp.ones_like(xp.asarray(link)[:1])])[extra] > 0
+    one_sided = xp.where(ok_back, back, xp.where(ok_ahead, ahead, 0.0))
+    return xp.where(ok_back & ok_ahead, central, one_sided)
 
 
 def _person_height_px(x2d: np.ndarray, valid: np.ndarray) -> float:
@@ -664,15 +749,19 @@ def lower_ankle_spread(lifts: list, plane) -> float:
 
 
 def initial_contacts(
-    lift: np.ndarray, pitch, roll, height, fps, floor_on=True, still2d=None
+    lift: np.ndarray, pitch, roll, height, fps, floor_on=True, still2d=None, link=None
 ) -> np.ndarray:
     """(T, 2) contacts of one person's (T, 17, 3) camera-frame lift (invalid frames
-    interpolated) under the initial floor: `_contacts_3d` of the 5-frame-smoothed feet."""
+    interpolated) under the initial floor: `_contacts_3d` of the 5-frame-smoothed feet.
+    `link`: (T,) `_links` of the person (None: no jumps), the smoothing within each shot."""
     R = np.asarray(rotation(np.float32(pitch), np.float32(roll)), np.float64)
-    world = _smooth(np.asarray(lift, np.float64)) @ R + np.array([0.0, 0.0, height])
+    lift = np.asarray(lift, np.float64)
+    smooth = _smooth(lift) if link is None else _smooth_within(lift, np.cumsum(link == 0), 2)
+    world = smooth @ R + np.array([0.0, 0.0, height])
     feet = jnp.asarray(world[:, None, list(FEET)], jnp.float32)
     s2 = None if still2d is None else jnp.asarray(still2d[:, None], jnp.float32)
-    c = _contacts_3d(feet, np.float32(fps), floor_on, s2)
+    link2 = None if link is None else jnp.asarray(link[:, None], jnp.float32)
+    c = _contacts_3d(feet, np.float32(fps), floor_on, s2, link2)
     return np.asarray(c[:, 0], np.float32)
 
 
@@ -794,6 +883,15 @@ def refine_video(
     }
     people = np.flatnonzero(refinable)
     noise = keypoint_noise_px(x2d, valid, filled)
+    jumps = keypoint_jumps(x2d, valid, filled)
+    for p in np.flatnonzero(jumps[:, people].any(0)):
+        frames = np.flatnonzero(jumps[:, people[p]])
+        shown = ", ".join(str(t) for t in frames[:5]) + (", ..." if len(frames) > 5 else "")
+        warnings.append(
+            f"person {people[p]}: the keypoints jump at frame{'s' * (len(frames) > 1)} {shown} "
+            "(a cut, or the tracker switched people): the motion is not smoothed across; one "
+            "camera for the whole clip"
+        )
     focal_held = fov_deg is None and not estimate_focal
     if focal_held and len(people):
         warnings.append(
@@ -832,6 +930,7 @@ def refine_video(
             restart_fov_deg,
             noise[people],
             warnings,
+            _segments(jumps[:, people]),
         )
     if result is not None:
         result["held"] = set(result["held"]) | held
@@ -856,6 +955,7 @@ def _refine(
     restart_fov,
     noise,
     warnings,
+    segment=None,
 ):
     """The floor checks (on the lift, before any solve), the focal-length restarts (on at
     most `CAMERA_FRAMES` evenly strided frames) and their determinacy check, and the final
@@ -934,7 +1034,7 @@ def _refine(
     contacts_2d = no_floor or not {"pitch", "roll"} & set(held)
     out = _run(
         x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, noise, prepared,
-        contacts_2d,
+        contacts_2d, None if segment is None else segment[sub],
     )  # fmt: skip
     out["no_floor"] = no_floor
     # Without a focal length the spread of the others measures the focal's: held first.
@@ -960,7 +1060,7 @@ def _refine(
     final = _run(
         x2d, conf, filled, valid, size, fps, params, dict(assumed, focal=focal), fixed2,
         heights, symmetric, steps, weights, [focal], noise, None,
-        contacts_2d and not {"pitch", "roll"} & set(held),
+        contacts_2d and not {"pitch", "roll"} & set(held), segment,
     )  # fmt: skip
     final.update(spread=spread, determined=determined, held=set(held), no_floor=no_floor)
     final["restarts"] = len(focal_starts)  # the search's, not the final run's one
@@ -1071,10 +1171,12 @@ def _run(
     noise_px,
     prepared=None,
     contacts_2d=False,
+    segment=None,
 ):
     """The batched restarts of one camera set-up: the best one and the spreads. `noise_px`:
     (P,) `keypoint_noise_px` of the whole clip (not of these frames, which may be strided).
-    `prepared`: {focal: (lift, floor)} of `_floor_lift` on these frames, not lifted again."""
+    `prepared`: {focal: (lift, floor)} of `_floor_lift` on these frames, not lifted again.
+    `segment`: (T, P) `_segments` of these frames (None: no jumps)."""
     W, H = size
     T0, P = x2d.shape[:2]
     Tp = -(-T0 // _PAD_FRAMES) * _PAD_FRAMES
@@ -1084,6 +1186,9 @@ def _run(
     filled = np.concatenate([filled, np.ones((pad, *filled.shape[1:]), bool)])
     valid_p = np.concatenate([valid, np.zeros((pad, P), bool)])
     x2d = np.where(valid_p[..., None, None], x2d, 0.0).astype(np.float32)
+    seg = np.zeros((T0, P), np.int64) if segment is None else np.asarray(segment, np.int64)
+    seg = np.concatenate([seg, np.repeat(seg[-1:], pad, 0)])
+    link = _links(seg)
     groups = _bone_groups(symmetric)
     n_groups = int(groups.max()) + 1
     c = np.asarray([W / 2.0, H / 2.0], np.float32)
@@ -1095,7 +1200,7 @@ def _run(
         SIGMA_2D * height_px,
     )
     sigma_px = np.maximum(sigma, 1.0).astype(np.float32)
-    still = still_2d(x2d, valid_p, height_px) * np.float32(contacts_2d)
+    still = still_2d(x2d, valid_p, height_px, link) * np.float32(contacts_2d)
     span = np.zeros((Tp, P), bool)
     for p in range(P):
         idx = np.flatnonzero(valid_p[:, p])
@@ -1124,7 +1229,7 @@ def _run(
             blen = np.linalg.norm(bones, axis=-1)
             d = bones / np.maximum(blen[..., None], 1e-6)
             if LIFT_SMOOTH:
-                d = _smooth(d, LIFT_SMOOTH)
+                d = _smooth_within(d, seg[:, p], LIFT_SMOOTH)
                 d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-6)
             dirs[:, p] = d
             med = np.median(blen[v], axis=0)
@@ -1136,7 +1241,7 @@ def _run(
         if plane is None:
             plane = (assumed["pitch"], assumed["roll"], assumed["height"])
         for p, lp in enumerate(filled_lifts):
-            contact[:, p] = initial_contacts(lp, *plane, fps, floor_on, still[:, p])
+            contact[:, p] = initial_contacts(lp, *plane, fps, floor_on, still[:, p], link[:, p])
         pitch0 = assumed["pitch"] if fixed["pitch"] else plane[0]
         roll0 = assumed["roll"] if fixed["roll"] else plane[1]
         height0 = assumed["height"] if fixed["height"] else plane[2]
@@ -1167,6 +1272,7 @@ def _run(
         "f0": np.asarray([f for f in focal_starts], np.float32),
         "valid_w": valid_p.astype(np.float32),
         "frame_w": span.astype(np.float32),
+        "link": link,
         "loglen0": np.stack([t["loglen"] for t in thetas]),
         "height": np.where(has_h, heights, 1.0).astype(np.float32),
         "has_height": has_h,
