@@ -579,7 +579,7 @@ def test_gradients_and_smoothing_stop_at_a_jump():
 def test_a_cut_is_not_smoothed_across(clip, monkeypatch):
     """The walk through the true camera, 1.5 m to the side from frame 26 on (a cut): one line
     names the frame, and the poses around it are as good as elsewhere; smoothed across (the
-    jump not found) they were half as bad again (PA-MPJPE 51 against 34 mm there)."""
+    jump not found) they were half as bad again (PA-MPJPE 51 against 33 mm there)."""
     poses = clip["poses"].copy()
     C = 26
     poses[C:, :, 0] += 1500.0
