@@ -574,6 +574,9 @@ def test_refine_writes_the_refined_motion_and_its_camera(liftnet_run, files, tmp
     noise = float(out["keypoint_noise_px"])
     assert math.isfinite(noise) and noise > 0.0
     assert record["keypoint_noise_px"] == pytest.approx(noise)
+    # No cut in this clip: no frame whose keypoints jumped, in either file.
+    assert out["keypoint_jumps"].shape == (T,) and not out["keypoint_jumps"].any()
+    assert record["keypoint_jumps"] == []
     assert "camera:" in capsys.readouterr().err and (tmp_path / "person.bvh").is_file()
 
 

@@ -598,6 +598,8 @@ def test_a_cut_is_not_smoothed_across(clip, monkeypatch):
         "person 0: the keypoints jump at frame 26 (a cut, or the tracker switched people): the "
         "motion is not smoothed across; one camera for the whole clip"
     ]
+    assert np.flatnonzero(res.jumps[:, 0]).tolist() == [C] and res.jumps.shape == (len(poses), 1)
+    assert not clip["given"].jumps.any()
     near, elsewhere = near_and_elsewhere(res)
     monkeypatch.setattr(
         video_refine, "keypoint_jumps", lambda x, valid, f: np.zeros(valid.shape, bool)

@@ -63,8 +63,10 @@ assumed; where the feet fix no floor tilt, the pitch from a phone's usual height
 / `pose_camera` are then the refined poses (the world's floor at z = 0 under the people, the
 camera at (0, 0, height)), the camera fields the estimate's, and the files gain
 `bone_lengths` (16,) mm, `contact` (T, 2) bool (RFoot, LFoot on the floor), `refined`,
-`keypoint_noise_px` (the measured jitter that scales the 2D term) and `camera_*` (npz) /
-`camera_estimate`, `bone_lengths_mm`, `foot_contact`, `keypoint_noise_px`, `warnings` (JSON);
+`keypoint_noise_px` (the measured jitter that scales the 2D term), `keypoint_jumps` (T,)
+bool (frames whose keypoints jumped from the one before, a cut or a switch of people: not
+smoothed across) and `camera_*` (npz) / `camera_estimate`, `bone_lengths_mm`,
+`foot_contact`, `keypoint_noise_px`, `keypoint_jumps` (those frames' indices), `warnings` (JSON);
 what the clip did not determine keeps the assumption, with a one-line warning on stderr.
 
 Several people (`--person=all`): the people of every frame (those with enough keypoints
@@ -472,6 +474,7 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
         result["contact"] = rv.contact[:, k] & valid[:, None]
         result["refined"] = np.bool_(rv.refined[k])
         result["keypoint_noise_px"] = np.float32(rv.keypoint_noise_px[k])
+        result["keypoint_jumps"] = rv.jumps[:, k] & valid
         for key, value in rv.camera_record().items():
             if isinstance(value, float):
                 result[f"camera_{key}"] = np.float64(value)
@@ -546,6 +549,8 @@ def _refined_record(rv, k: int, valid) -> dict:
         "camera_estimate": in_the_wild.json_safe(rv.camera_record()),
         "bone_lengths_mm": in_the_wild.json_safe(rv.bone_lengths[k].tolist()),
         "keypoint_noise_px": in_the_wild.json_safe(float(rv.keypoint_noise_px[k])),
+        # The frames whose keypoints jumped (a cut, a switch of people): not smoothed across.
+        "keypoint_jumps": np.flatnonzero(rv.jumps[:, k] & valid).tolist(),
         "foot_contact": rv.contact[:, k] & valid[:, None],
         "warnings": list(rv.warnings),
     }

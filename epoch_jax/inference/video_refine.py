@@ -245,7 +245,8 @@ class RefinedVideo:
     restarts: number of focal-length restarts tried (1: the focal length given or assumed);
     warnings: one line each; terms: the final loss terms; keypoint_noise_px (P,): each
     person's measured keypoint noise (`keypoint_noise_px`, NaN where not measurable), which
-    scales the 2D term.
+    scales the 2D term; jumps (T, P) bool: frames whose keypoints jumped from the frame
+    before (`keypoint_jumps`: a cut or a switch of people), not smoothed across.
     """
 
     pose_world: np.ndarray
@@ -268,6 +269,7 @@ class RefinedVideo:
     warnings: list
     terms: dict = dataclasses.field(default_factory=dict)
     keypoint_noise_px: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    jumps: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0), bool))
 
     def camera_record(self) -> dict:
         """The camera estimate as JSON-ready values (a spread not measured: None)."""
@@ -935,7 +937,9 @@ def refine_video(
     if result is not None:
         result["held"] = set(result["held"]) | held
     out = _assemble(result, people, x2d, valid, (W, H), params, assumed, given, warnings)
-    return dataclasses.replace(out, keypoint_noise_px=noise.astype(np.float32))
+    # The refined people's (the others' per-frame lifts are smoothed nowhere).
+    jumps = jumps & out.refined[None, :]
+    return dataclasses.replace(out, keypoint_noise_px=noise.astype(np.float32), jumps=jumps)
 
 
 def _refine(
