@@ -1,6 +1,7 @@
 """Skeleton plots and evaluation figures: bones, side colours, views, PNG files."""
 
 import matplotlib.colors as mcolors
+import matplotlib.image as plt_image
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
@@ -104,3 +105,25 @@ def test_figure_inputs_are_checked(tmp_path):
     with pytest.raises(ValueError, match="curves"):
         viz.pck_curve_png(tmp_path / "x.png", np.arange(3.0), {"PCK": np.ones(4)})
     assert not (tmp_path / "x.png").exists()
+
+
+def test_the_video_summary_marks_the_jumps_of_the_keypoints(tmp_path):
+    """Frames whose keypoints jumped (a cut) are dashed lines over the error and crosses on
+    the path, in `JUMP_COLOR`, which nothing else in the figure uses."""
+    T = 200
+    t = np.arange(T)
+    root = np.stack([np.cos(t / 30.0), 4.0 + np.sin(t / 30.0)], -1) * 1000.0
+    valid, err = np.ones(T, bool), 1.0 + np.sin(t / 5.0) ** 2
+    jumps = np.zeros(T, bool)
+    jumps[[60, 140]] = True
+    rgb = np.asarray(mcolors.to_rgb(viz.JUMP_COLOR)) * 255.0
+
+    def marked(jumps):
+        path = viz.trajectory_png(tmp_path / "t.png", root, valid, err, 20.0, (0.0, 0.0), jumps)
+        image = plt_image.imread(str(path))[..., :3] * 255.0
+        return int((np.abs(image - rgb).max(-1) < 40).sum())
+
+    assert marked(None) == 0 and marked(np.zeros(T, bool)) == 0
+    assert marked(jumps) > 200  # two dashed lines the plot's height, two crosses
+    with pytest.raises(ValueError, match="jumps"):
+        viz.trajectory_png(tmp_path / "t.png", root, valid, err, 20.0, None, jumps[:-1])

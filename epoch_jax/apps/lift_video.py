@@ -46,7 +46,8 @@ Outputs in DIR:
 
 - `trajectory.png` (`viz.trajectory_png`): the root's path on the floor seen from above (the
   camera a triangle) and each frame's mean 2D reprojection error against the detected
-  keypoints it saw (0 for a per-frame lift unless `--smooth`).
+  keypoints it saw (0 for a per-frame lift unless `--smooth`), the frames whose keypoints
+  jumped (refined: `keypoint_jumps`) marked.
 
 - with `--bvh` / `--glb`: `<track>.bvh` / `<track>.glb`, the track's motion for animation
   tools (`epoch_jax.motion.motion_files`: constant bones, a T-pose rest, the root's path and every
@@ -397,15 +398,15 @@ def reprojection_error(world, x2d, seen, cam) -> np.ndarray:
     return err
 
 
-def _summary_figure(path: Path, world, valid, h36m, cam, fps: float) -> None:
+def _summary_figure(path: Path, world, valid, h36m, cam, fps: float, jumps=None) -> None:
     """`viz.trajectory_png` of a track: the root from above, the error against the detector's
-    keypoints (not the `--smooth`ed 2D that was lifted)."""
+    keypoints (not the `--smooth`ed 2D that was lifted), the refinement's jumps marked."""
     from epoch_jax.drawing import viz  # matplotlib on use: a figure only where one is written
 
     seen = valid[:, None] & ~np.asarray(h36m.filled)
     err = reprojection_error(world, np.asarray(h36m.x2d), seen, cam)
     center = np.asarray(cam.center, np.float64)[:2]
-    viz.trajectory_png(path, world[:, skeleton.ROOT, :2], valid, err, fps, center)
+    viz.trajectory_png(path, world[:, skeleton.ROOT, :2], valid, err, fps, center, jumps)
 
 
 def _refine(args, lifts, size, fps, params, pitch, roll):
@@ -523,7 +524,7 @@ def _lift_track(args, ctx: dict, name: str, prefix: str, h36m, valid, person, sc
     # orjson: ~10x faster than json on a long clip's record; numpy arrays as nested lists.
     json_path.write_bytes(orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")
     fig_path = out / f"{prefix}trajectory.png"
-    _summary_figure(fig_path, world, valid, h36m, cam, fps)
+    _summary_figure(fig_path, world, valid, h36m, cam, fps, result.get("keypoint_jumps"))
     outputs = {"npz": str(npz_path), "json": str(json_path), "figure": str(fig_path)}
     if not args.no_video:
         outputs["mp4"] = str(mp4_path)

@@ -29,6 +29,7 @@ LEFT_COLOR = "tab:blue"
 RIGHT_COLOR = "tab:red"
 CENTER_COLOR = "0.25"
 GT_COLOR = "0.55"  # ground truth drawn under the prediction, dashed
+JUMP_COLOR = "tab:orange"  # frames whose keypoints jumped (a cut), in the video summary
 # Azimuth (degrees) of the default front view: looking along +y of the world, i.e. at a
 # subject facing -y. Used when no camera gives the viewing direction.
 DEFAULT_FRONT_AZIM = -90.0
@@ -324,7 +325,7 @@ def crop_predictions_png(path, crops: np.ndarray, gt: np.ndarray, pred: np.ndarr
     fig.savefig(path, dpi=80)
 
 
-def trajectory_png(path, root_xy, valid, error_px, fps: float, camera_xy=None) -> Path:
+def trajectory_png(path, root_xy, valid, error_px, fps: float, camera_xy=None, jumps=None) -> Path:
     """A video's summary: the root's path on the floor seen from above, and the 2D
     reprojection error per frame.
 
@@ -336,6 +337,9 @@ def trajectory_png(path, root_xy, valid, error_px, fps: float, camera_xy=None) -
         detected keypoints (NaN where not known).
       fps: frames per second (the error's time axis in s).
       camera_xy: (2,) mm, the camera's position on the floor, drawn as a triangle.
+      jumps: (T,) bool, frames whose keypoints jumped from the frame before (a cut, a switch
+        of people: `video_refine.keypoint_jumps`), drawn as dashed lines over the error and
+        crosses on the path; None: none.
     """
     root = np.asarray(root_xy, np.float64)
     valid = np.asarray(valid, bool)
@@ -346,6 +350,8 @@ def trajectory_png(path, root_xy, valid, error_px, fps: float, camera_xy=None) -
             f"root_xy, error_px: expected shapes ({T}, 2) and ({T},) for {T} frames, got "
             f"{root.shape} and {err.shape}"
         )
+    if jumps is not None and np.shape(jumps) != (T,):
+        raise ValueError(f"jumps: expected shape ({T},) for {T} frames, got {np.shape(jumps)}")
     fig = Figure(figsize=(10, 4.2), dpi=90)
     FigureCanvasAgg(fig)
     top, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
@@ -368,6 +374,15 @@ def trajectory_png(path, root_xy, valid, error_px, fps: float, camera_xy=None) -
     top.set_title("root on the floor, seen from above")
     top.grid(alpha=0.3)
     right.plot(t, np.where(valid, err, np.nan), linewidth=1.0)
+    cuts = np.flatnonzero(np.asarray(jumps, bool) & valid) if jumps is not None else []
+    for i, k in enumerate(cuts):
+        right.axvline(t[k], color=JUMP_COLOR, linestyle="--", linewidth=0.8,
+                      label="keypoints jumped" if i == 0 else None)  # fmt: skip
+    if len(cuts):
+        top.scatter(path_m[cuts, 0], path_m[cuts, 1], marker="x", s=40, color=JUMP_COLOR,
+                    label="keypoints jumped", zorder=3)  # fmt: skip
+        top.legend(loc="best", fontsize=8)
+        right.legend(loc="best", fontsize=8)
     right.set_xlabel("time (s)")
     right.set_ylabel("mean 2D reprojection error (px)")
     right.set_ylim(bottom=0.0)
