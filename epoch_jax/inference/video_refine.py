@@ -443,7 +443,8 @@ def _solve(theta0, data, given, fixed, contact0, weights, groups, steps, fps):
     opt = optax.adam(schedule)
 
     # Jitted inner functions: the two scans share one trace of the step, and the two forward
-    # passes one of the loss (tracing was a second of a 10,000-frame run); XLA inlines them.
+    # passes one of the loss (tracing is a cost of every run, BENCHMARKS.md "lift_video's
+    # speed"); XLA inlines them.
     @jax.jit
     def loss_fn(theta, contact):
         return _loss(theta, data, given, fixed, contact, groups, ancestry, fps, weights)
