@@ -16,7 +16,7 @@ import epoch_jax
 from epoch_jax.data import cameras
 from epoch_jax.geometry import camera, skeleton
 from epoch_jax.geometry.camera import Camera
-from epoch_jax.inference import video_refine
+from epoch_jax.inference import lifter, video_refine
 from epoch_jax.objectives import losses, metrics
 
 SIZE = (1920, 1080)
@@ -608,3 +608,30 @@ def test_a_cut_is_not_smoothed_across(clip, monkeypatch):
         epoch_jax.refine_video(x2d[:, None], conf, SIZE, fps=FPS, **GIVEN)
     )
     assert near < 1.25 * elsewhere and near < 0.8 * across, (near, elsewhere, across)
+
+
+def test_a_refinement_lifts_the_same_poses_under_the_same_camera_once(clip, monkeypatch):
+    """`_lift`'s cache: the same poses and camera give the first lift's numbers without a
+    second call; another camera or other poses are lifted."""
+    params = lifter.load_liftnet()[0]
+    calls = []
+    lift_batches = lifter.lift_batches
+    monkeypatch.setattr(
+        lifter, "lift_batches", lambda *a, **k: calls.append(1) or lift_batches(*a, **k)
+    )
+    x2d = clip["x2d"][:, None]
+    valid = np.ones(x2d.shape[:2], bool)
+    level = video_refine.make_camera(SIZE, 1500.0, 0.0, 0.0, 1600.0)
+    tilted = video_refine.make_camera(SIZE, 1500.0, 5.0, 0.0, 1600.0)
+    cache = {}
+    first = video_refine._lift(params, x2d, valid, level, cache)
+    again = video_refine._lift(params, x2d, valid, level, cache)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(again, first)
+    video_refine._lift(params, x2d, valid, tilted, cache)
+    fewer = valid.copy()
+    fewer[0] = False
+    video_refine._lift(params, x2d, fewer, level, cache)
+    assert len(calls) == 3
+    np.testing.assert_array_equal(video_refine._lift(params, x2d, valid, level), first)
+    assert len(calls) == 4  # no cache given: lifted

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 
 import jax
@@ -791,12 +792,27 @@ def _check_inputs(x2d, conf, filled, valid, image_size):
     return x2d, np.nan_to_num(conf), filled, valid
 
 
-def _lift(params, x2d, valid, cam) -> np.ndarray:
-    """(T, P, 17, 3) camera-frame lifts of the valid poses (NaN elsewhere)."""
+def _lift(params, x2d, valid, cam, cache: dict | None = None) -> np.ndarray:
+    """(T, P, 17, 3) camera-frame lifts of the valid poses (NaN elsewhere). `cache`: a dict of
+    one refinement's lifts by poses and camera: the floor checks, the pitch prior and the solve
+    lift the same poses under the same camera more than once (the same numbers)."""
     out = np.full((*x2d.shape[:-1], 3), np.nan, np.float32)
     if valid.any():
-        world = lifter.lift_batches(params, x2d[valid], cam, lifter.HOST_BATCH)
+        poses = np.ascontiguousarray(x2d[valid], np.float32)
+        key = None
+        if cache is not None:
+            fields = (cam.f, cam.c, cam.R, cam.t)
+            digest = hashlib.blake2b(poses.tobytes(), digest_size=16)
+            for a in fields:
+                digest.update(np.ascontiguousarray(a, np.float32).tobytes())
+            key = digest.hexdigest()
+        if key is not None and key in cache:
+            out[valid] = cache[key]
+            return out
+        world = lifter.lift_batches(params, poses, cam, lifter.HOST_BATCH)
         out[valid] = np.asarray(camera.to_camera_frame(world, cam), np.float32)
+        if key is not None:
+            cache[key] = out[valid]
     return out
 
 
@@ -972,8 +988,9 @@ def _refine(
     f0 = assumed["focal"] if fixed["focal"] else camera.focal_from_fov(max(size), restart_fov[0])
     # On every clip, a given camera too: knowing the camera does not make the floor flat, and
     # the floor terms on a clip without one (climbing, a box) bent the people (BENCHMARKS.md).
+    cache: dict = {}  # the lifts of this clip by camera (`_lift`)
     lift, plane, floor_spread, coverage, level = _floor_lift(
-        params, x2d, valid, size, f0, assumed, fixed, checks=True
+        params, x2d, valid, size, f0, assumed, fixed, checks=True, cache=cache
     )
     if floor_spread > FLAT_FLOOR_MM or coverage < MIN_GROUND_MM:
         # People who climb, sit on things or stay in place (bending, washing) need not hold
@@ -1014,8 +1031,9 @@ def _refine(
         # depth, and so the pitch, moves with the focal length.
         f_prior = assumed["focal"]
         pitch, floor_h, sigma_p, sigma_h = _prior_pitch(
-            params, x2d, valid, size, f_prior, assumed, fixed, level if f_prior == f0 else None
-        )
+            params, x2d, valid, size, f_prior, assumed, fixed, level if f_prior == f0 else None,
+            cache,
+        )  # fmt: skip
         assumed = dict(assumed, pitch=pitch)
         prior["pitch"] = (math.degrees(pitch), 2.0 * math.degrees(sigma_p))
         if "height" in held:  # no flat floor: the floor under the lower feet
@@ -1039,7 +1057,7 @@ def _refine(
     contacts_2d = no_floor or not {"pitch", "roll"} & set(held)
     out = _run(
         x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, noise, prepared,
-        contacts_2d, None if segment is None else segment[sub],
+        contacts_2d, None if segment is None else segment[sub], cache,
     )  # fmt: skip
     out["no_floor"] = no_floor
     # Without a focal length the spread of the others measures the focal's: held first.
@@ -1065,14 +1083,14 @@ def _refine(
     final = _run(
         x2d, conf, filled, valid, size, fps, params, dict(assumed, focal=focal), fixed2,
         heights, symmetric, steps, weights, [focal], noise, None,
-        contacts_2d and not {"pitch", "roll"} & set(held), segment,
+        contacts_2d and not {"pitch", "roll"} & set(held), segment, cache,
     )  # fmt: skip
     final.update(spread=spread, determined=determined, held=set(held), no_floor=no_floor)
     final["restarts"] = len(focal_starts)  # the search's, not the final run's one
     return _with_prior(final, prior)
 
 
-def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed, level=None):
+def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed, level=None, cache=None):
     """`pitch_from_height` on the clip's lift, lifted again under each pitch found (`RELIFT`
     times, as `_floor_lift`: LiftNet's people stand upright in the camera it is given).
     `level`: the lift under the level camera (f0, `ASSUMED_HEIGHT_MM`), if already made."""
@@ -1084,7 +1102,7 @@ def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed, level=None):
             lift = level
         else:
             cam = make_camera(size, f0, math.degrees(pitch), math.degrees(roll), ASSUMED_HEIGHT_MM)
-            lift = _lift(params, x2d, valid, cam)
+            lift = _lift(params, x2d, valid, cam, cache)
         found = pitch_from_height([lift[valid[:, p], p] for p in range(P)], roll, height)
         if found[0] == pitch:
             break  # lifted under the pitch it gives: another pass would give the same
@@ -1125,7 +1143,7 @@ def _with_prior(out: dict, prior: dict) -> dict:
     return out
 
 
-def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False):
+def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False, cache=None):
     """The lift (camera frame, (T, P, 17, 3)) under the floor found from it and that floor
     (pitch, roll, height mm, or None): lifted level first, then `RELIFT` times under the
     floor's pitch and roll (LiftNet's people stand upright in the world of the camera it is
@@ -1142,13 +1160,14 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False):
             assumed["height"] if fixed["height"] else None,
         )
 
-    lift = level = _lift(params, x2d, valid, make_camera(size, f0, 0.0, 0.0, ASSUMED_HEIGHT_MM))
+    level_cam = make_camera(size, f0, 0.0, 0.0, ASSUMED_HEIGHT_MM)
+    lift = level = _lift(params, x2d, valid, level_cam, cache)
     plane = floor_of(lift)
     for k in range(RELIFT if plane is not None else 0):
         if k and all(fixed[v] for v in ("pitch", "roll", "height")):
             break  # a given floor: the first lift under it is the last
         cam = make_camera(size, f0, math.degrees(plane[0]), math.degrees(plane[1]), plane[2])
-        lift = _lift(params, x2d, valid, cam)
+        lift = _lift(params, x2d, valid, cam, cache)
         plane = floor_of(lift) or plane
     if not checks:
         return lift, plane
@@ -1177,11 +1196,12 @@ def _run(
     prepared=None,
     contacts_2d=False,
     segment=None,
+    cache=None,
 ):
     """The batched restarts of one camera set-up: the best one and the spreads. `noise_px`:
     (P,) `keypoint_noise_px` of the whole clip (not of these frames, which may be strided).
     `prepared`: {focal: (lift, floor)} of `_floor_lift` on these frames, not lifted again.
-    `segment`: (T, P) `_segments` of these frames (None: no jumps)."""
+    `segment`: (T, P) `_segments` of these frames (None: no jumps); `cache`: `_lift`'s."""
     W, H = size
     T0, P = x2d.shape[:2]
     Tp = -(-T0 // _PAD_FRAMES) * _PAD_FRAMES
@@ -1220,7 +1240,7 @@ def _run(
             lift, plane = prepared[f0]
             lift = np.concatenate([lift, np.full((pad, *lift.shape[1:]), np.nan, np.float32)])
         else:
-            lift, plane = _floor_lift(params, x2d, valid_p, size, f0, assumed, fixed)
+            lift, plane = _floor_lift(params, x2d, valid_p, size, f0, assumed, fixed, cache=cache)
         root_uv = np.zeros((Tp, P, 2), np.float32)
         logz = np.zeros((Tp, P), np.float32)
         dirs = np.zeros((Tp, P, 16, 3), np.float32)
