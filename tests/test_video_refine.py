@@ -511,7 +511,7 @@ def test_the_joint_limits_keep_hands_behind_the_head(clip, monkeypatch):
     conf = np.full(x2d.shape[:2], 0.9, np.float32)
     truth = np.asarray(camera.to_camera_frame(seq, cam), np.float32)
 
-    def oracle(params, x, valid, cam):
+    def oracle(params, x, valid, cam, cache=None):
         return np.where(valid[..., None, None], truth[:, None], np.nan).astype(np.float32)
 
     monkeypatch.setattr(video_refine, "_lift", oracle)
