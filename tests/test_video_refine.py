@@ -536,7 +536,8 @@ def test_the_joint_limits_keep_hands_behind_the_head(clip, monkeypatch):
 def test_keypoint_jumps_find_a_cut_and_not_fast_motion():
     """A person 300 px tall walking 1% of their height per frame, cut at frame 30 to 40% of
     their height away: one jump, at 30. The same person moving 10% of their height every frame
-    (fast, but every frame): none. A frame the person is missing from, filled joints and a
+    (fast, but every frame): none. One or two frames away and back (a detector's glitch), a
+    shot of two frames at the end, a frame the person is missing from, filled joints and a
     clip of one frame: none."""
     T = 60
     pose = np.random.default_rng(0).uniform(0.0, 1.0, (17, 2)) * [100.0, 300.0]
@@ -548,7 +549,13 @@ def test_keypoint_jumps_find_a_cut_and_not_fast_motion():
     fast = pose + np.arange(T)[:, None, None] * [30.0, 0.0] + 500.0
     x2d, cut, fast = (a[:, None] for a in (x2d, cut, fast))
     valid, filled = np.ones((T, 1), bool), np.zeros((T, 1, 17), bool)
-    for a, want in ((x2d, []), (cut, [30]), (fast, [])):
+    # A detector's glitch: frame 30 alone on someone else (or two frames), then back: no cut.
+    glitch, glitch2, late = cut.copy(), cut.copy(), cut.copy()
+    glitch[31:, ..., 0] -= 120.0
+    glitch2[32:, ..., 0] -= 120.0
+    late[..., 0] = x2d[..., 0]
+    late[58:, ..., 0] += 120.0  # a cut two frames before the end: too short a shot to tell
+    for a, want in ((x2d, []), (cut, [30]), (fast, []), (glitch, []), (glitch2, []), (late, [])):
         jumps = video_refine.keypoint_jumps(a, valid, filled)
         assert np.flatnonzero(jumps[:, 0]).tolist() == want
     # Absent at 29: 28 -> 30 is no pair of consecutive frames; filled joints do not count.

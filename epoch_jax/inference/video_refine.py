@@ -55,6 +55,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import itertools
 import math
 
 import jax
@@ -535,7 +536,8 @@ def keypoint_noise_px(x2d: np.ndarray, valid: np.ndarray, filled: np.ndarray) ->
 
 def keypoint_jumps(x2d: np.ndarray, valid: np.ndarray, filled: np.ndarray) -> np.ndarray:
     """(T, P) bool: frame t's keypoints jumped from frame t - 1's (`JUMP_MIN`, `JUMP_RATIO`:
-    a cut or a switch of people, across which the motion is not smoothed). (T, P, 17, 2) px,
+    a cut or a switch of people, across which the motion is not smoothed), and stayed for at
+    least `MIN_FRAMES` frames (a shorter stay is a detector's glitch). (T, P, 17, 2) px,
     `valid` (T, P), `filled` (T, P, 17); only pairs of consecutive frames with the person in
     both, over the joints detected in both."""
     T, P = x2d.shape[:2]
@@ -556,6 +558,13 @@ def keypoint_jumps(x2d: np.ndarray, valid: np.ndarray, filled: np.ndarray) -> np
             around = around[np.isfinite(around)]
             if around.size and m[i] > JUMP_RATIO * max(np.median(around), 1e-6):
                 out[i + 1, p] = True
+        # A "shot" of fewer than MIN_FRAMES frames is a detector's glitch (one frame on someone
+        # else, then back), not a cut: no jump at either end, so that the smoothness holds the
+        # glitch's frames to their neighbours as before.
+        starts = np.r_[0, np.flatnonzero(out[:, p]), T]
+        for a, b in itertools.pairwise(starts):
+            if b - a < MIN_FRAMES:
+                out[[k for k in (a, b) if 0 < k < T], p] = False
     return out
 
 
