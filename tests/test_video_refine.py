@@ -512,7 +512,11 @@ def test_the_joint_limits_keep_hands_behind_the_head(clip, monkeypatch):
     truth = np.asarray(camera.to_camera_frame(seq, cam), np.float32)
 
     def oracle(params, x, valid, cam, cache=None):
-        return np.where(valid[..., None, None], truth[:, None], np.nan).astype(np.float32)
+        # The solve lifts its frames padded to `_PAD_FRAMES` (invalid, NaN there).
+        out = np.full((len(x), 1, 17, 3), np.nan, np.float32)
+        n = min(len(x), len(truth))
+        out[:n] = np.where(valid[:n, :, None, None], truth[:n, None], np.nan)
+        return out
 
     monkeypatch.setattr(video_refine, "_lift", oracle)
 
@@ -578,8 +582,7 @@ def test_gradients_and_smoothing_stop_at_a_jump():
     np.testing.assert_allclose(
         video_refine._gradient_within(x, link, np)[:, 0], [1.0, 1.5, 2.0, 4.0, 5.0, 6.0]
     )
-    seg = np.cumsum(link[:, 0] == 0)
-    smooth = video_refine._smooth_within(x, seg, 1)[:, 0]
+    smooth = video_refine._smooth_within(x, link[:, 0], 1)[:, 0]
     np.testing.assert_allclose(smooth, [0.5, 4 / 3, 2.0, 102.0, 314 / 3, 107.0])
 
 

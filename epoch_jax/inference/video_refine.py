@@ -363,8 +363,9 @@ def still_2d(
     if link is None:
         feet = _smooth(feet, 1)
     else:
-        seg = np.cumsum(np.asarray(link) == 0, axis=0)
-        feet = np.stack([_smooth_within(feet[:, p], seg[:, p], 1) for p in range(feet.shape[1])], 1)
+        feet = np.stack(
+            [_smooth_within(feet[:, p], link[:, p], 1) for p in range(feet.shape[1])], 1
+        )
     grad = np.gradient(feet, axis=0) if link is None else _gradient_within(feet, link, np)
     speed = np.linalg.norm(grad, axis=-1) / height_px[None, :, None]
     still = 1.0 / (1.0 + np.exp(np.minimum((speed - STILL_2D) / (0.25 * STILL_2D), 50.0)))
@@ -544,7 +545,8 @@ def keypoint_jumps(x2d: np.ndarray, valid: np.ndarray, filled: np.ndarray) -> np
     out = np.zeros((T, P), bool)
     if T < 2:
         return out
-    ok = (valid[..., None] & ~filled)[1:] & (valid[..., None] & ~filled)[:-1]  # (T-1, P, 17)
+    seen = valid[..., None] & ~filled
+    ok = seen[1:] & seen[:-1]  # (T - 1, P, 17): the joints detected in both frames
     move = np.linalg.norm(np.diff(np.asarray(x2d, np.float64), axis=0), axis=-1)
     move = np.where(ok, move, np.nan)
     none = ~ok.any(-1)  # no joint seen in both frames: no jump (and no all-NaN median)
@@ -573,10 +575,10 @@ def _segments(jumps: np.ndarray) -> np.ndarray:
     return np.cumsum(jumps, axis=0)
 
 
-def _smooth_within(x: np.ndarray, segment: np.ndarray, k: int) -> np.ndarray:
-    """`_smooth` of (T, ...) within each run of equal `segment` (T,): not across a jump."""
+def _smooth_within(x: np.ndarray, link: np.ndarray, k: int) -> np.ndarray:
+    """`_smooth` of (T, ...) within each shot of `link` ((T,) `_links`): not across a jump."""
     out = np.empty(x.shape, np.float64)
-    cuts = np.flatnonzero(np.diff(segment)) + 1
+    cuts = np.flatnonzero(np.asarray(link)[1:] == 0) + 1
     for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(x)]):
         out[a:b] = _smooth(x[a:b], k)
     return out
@@ -600,9 +602,9 @@ def _gradient_within(x, link, xp):
     zero = xp.zeros_like(x[:1])
     back = xp.concatenate([zero, step])  # into frame t
     ahead = xp.concatenate([step, zero])  # out of frame t
-    extra = (slice(None), slice(None)) + (None,) * (x.ndim - 2)
-    ok_back = xp.asarray(link)[extra] > 0
-    ok_ahead = xp.concatenate([xp.asarray(link)[1:], xp.ones_like(xp.asarray(link)[:1])])[extra] > 0
+    link = xp.asarray(link)[(slice(None), slice(None)) + (None,) * (x.ndim - 2)] > 0
+    ok_back = link  # frame t follows on from t - 1
+    ok_ahead = xp.concatenate([link[1:], xp.ones_like(link[:1])])  # t + 1 follows on from t
     one_sided = xp.where(ok_back, back, xp.where(ok_ahead, ahead, 0.0))
     return xp.where(ok_back & ok_ahead, central, one_sided)
 
@@ -769,7 +771,7 @@ def initial_contacts(
     `link`: (T,) `_links` of the person (None: no jumps), the smoothing within each shot."""
     R = np.asarray(rotation(np.float32(pitch), np.float32(roll)), np.float64)
     lift = np.asarray(lift, np.float64)
-    smooth = _smooth(lift) if link is None else _smooth_within(lift, np.cumsum(link == 0), 2)
+    smooth = _smooth(lift) if link is None else _smooth_within(lift, link, 2)
     world = smooth @ R + np.array([0.0, 0.0, height])
     feet = jnp.asarray(world[:, None, list(FEET)], jnp.float32)
     s2 = None if still2d is None else jnp.asarray(still2d[:, None], jnp.float32)
@@ -997,8 +999,8 @@ def _refine(
     f0 = assumed["focal"] if fixed["focal"] else camera.focal_from_fov(max(size), restart_fov[0])
     # On every clip, a given camera too: knowing the camera does not make the floor flat, and
     # the floor terms on a clip without one (climbing, a box) bent the people (BENCHMARKS.md).
-    cache: dict = {}  # the lifts of this clip by camera (`_lift`)
-    lift, plane, floor_spread, coverage, level = _floor_lift(
+    cache: dict = {}  # the lifts of this clip by camera (`_lift`): the solve's reuse the checks'
+    _, _, floor_spread, coverage = _floor_lift(
         params, x2d, valid, size, f0, assumed, fixed, checks=True, cache=cache
     )
     if floor_spread > FLAT_FLOOR_MM or coverage < MIN_GROUND_MM:
@@ -1040,9 +1042,8 @@ def _refine(
         # depth, and so the pitch, moves with the focal length.
         f_prior = assumed["focal"]
         pitch, floor_h, sigma_p, sigma_h = _prior_pitch(
-            params, x2d, valid, size, f_prior, assumed, fixed, level if f_prior == f0 else None,
-            cache,
-        )  # fmt: skip
+            params, x2d, valid, size, f_prior, assumed, fixed, cache
+        )
         assumed = dict(assumed, pitch=pitch)
         prior["pitch"] = (math.degrees(pitch), 2.0 * math.degrees(sigma_p))
         if "height" in held:  # no flat floor: the floor under the lower feet
@@ -1057,15 +1058,13 @@ def _refine(
     stride = max(1, -(-len(x2d) // CAMERA_FRAMES)) if len(focal_starts) > 1 else 1
     sub = slice(None, None, stride)
     common = (size, fps / stride, params, assumed, fixed, heights, symmetric, steps, weights)
-    # The checks' lift serves the solve where the camera set-up stayed as it was checked.
-    prepared = {f0: (lift, plane)} if not held and stride == 1 else None
     # Feet still in the image are contacts too, on a floor whose tilt is known (given or
     # estimated): pulled onto an assumed floor they bent the people. Without floor terms they
     # are held still where they are, which needs no floor: the lift's depth jitter (~100 mm
     # per frame at 5 m) hides a planted foot from the 3D test alone.
     contacts_2d = no_floor or not {"pitch", "roll"} & set(held)
     out = _run(
-        x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, noise, prepared,
+        x2d[sub], conf[sub], filled[sub], valid[sub], *common, focal_starts, noise,
         contacts_2d, None if segment is None else segment[sub], cache,
     )  # fmt: skip
     out["no_floor"] = no_floor
@@ -1091,7 +1090,7 @@ def _refine(
                 spread[k], determined[k] = float("nan"), True
     final = _run(
         x2d, conf, filled, valid, size, fps, params, dict(assumed, focal=focal), fixed2,
-        heights, symmetric, steps, weights, [focal], noise, None,
+        heights, symmetric, steps, weights, [focal], noise,
         contacts_2d and not {"pitch", "roll"} & set(held), segment, cache,
     )  # fmt: skip
     final.update(spread=spread, determined=determined, held=set(held), no_floor=no_floor)
@@ -1099,19 +1098,16 @@ def _refine(
     return _with_prior(final, prior)
 
 
-def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed, level=None, cache=None):
+def _prior_pitch(params, x2d, valid, size, f0, assumed, fixed, cache=None):
     """`pitch_from_height` on the clip's lift, lifted again under each pitch found (`RELIFT`
     times, as `_floor_lift`: LiftNet's people stand upright in the camera it is given).
-    `level`: the lift under the level camera (f0, `ASSUMED_HEIGHT_MM`), if already made."""
+    `cache`: `_lift`'s (the floor checks' level lift is the first one here)."""
     P = x2d.shape[1]
     roll, pitch = assumed["roll"], assumed["pitch"]
     height = assumed["height"] if fixed["height"] else None
-    for k in range(RELIFT + 1):
-        if k == 0 and level is not None and pitch == 0.0 and roll == 0.0:
-            lift = level
-        else:
-            cam = make_camera(size, f0, math.degrees(pitch), math.degrees(roll), ASSUMED_HEIGHT_MM)
-            lift = _lift(params, x2d, valid, cam, cache)
+    for _ in range(RELIFT + 1):
+        cam = make_camera(size, f0, math.degrees(pitch), math.degrees(roll), ASSUMED_HEIGHT_MM)
+        lift = _lift(params, x2d, valid, cam, cache)
         found = pitch_from_height([lift[valid[:, p], p] for p in range(P)], roll, height)
         if found[0] == pitch:
             break  # lifted under the pitch it gives: another pass would give the same
@@ -1158,7 +1154,7 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False, cach
     floor's pitch and roll (LiftNet's people stand upright in the world of the camera it is
     given, so under a level guess a tilted camera's people lean). With `checks`, also the
     lower ankle's height spread and the ground the feet cover on that floor (inf, 0 without
-    one) and the first, level lift."""
+    one). `cache`: `_lift`'s."""
     P = x2d.shape[1]
 
     def floor_of(lift):
@@ -1169,8 +1165,7 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False, cach
             assumed["height"] if fixed["height"] else None,
         )
 
-    level_cam = make_camera(size, f0, 0.0, 0.0, ASSUMED_HEIGHT_MM)
-    lift = level = _lift(params, x2d, valid, level_cam, cache)
+    lift = _lift(params, x2d, valid, make_camera(size, f0, 0.0, 0.0, ASSUMED_HEIGHT_MM), cache)
     plane = floor_of(lift)
     for k in range(RELIFT if plane is not None else 0):
         if k and all(fixed[v] for v in ("pitch", "roll", "height")):
@@ -1181,9 +1176,9 @@ def _floor_lift(params, x2d, valid, size, f0, assumed, fixed, checks=False, cach
     if not checks:
         return lift, plane
     if plane is None:
-        return lift, plane, float("inf"), 0.0, level
+        return lift, plane, float("inf"), 0.0
     lifts = [lift[valid[:, p], p] for p in range(P)]
-    return lift, plane, lower_ankle_spread(lifts, plane), ground_covered(lifts, plane), level
+    return lift, plane, lower_ankle_spread(lifts, plane), ground_covered(lifts, plane)
 
 
 def _run(
@@ -1202,15 +1197,14 @@ def _run(
     weights,
     focal_starts,
     noise_px,
-    prepared=None,
     contacts_2d=False,
     segment=None,
     cache=None,
 ):
     """The batched restarts of one camera set-up: the best one and the spreads. `noise_px`:
     (P,) `keypoint_noise_px` of the whole clip (not of these frames, which may be strided).
-    `prepared`: {focal: (lift, floor)} of `_floor_lift` on these frames, not lifted again.
-    `segment`: (T, P) `_segments` of these frames (None: no jumps); `cache`: `_lift`'s."""
+    `segment`: (T, P) `_segments` of these frames (None: no jumps); `cache`: `_lift`'s (the
+    floor checks' lifts, where the camera set-up stayed as it was checked)."""
     W, H = size
     T0, P = x2d.shape[:2]
     Tp = -(-T0 // _PAD_FRAMES) * _PAD_FRAMES
@@ -1245,11 +1239,7 @@ def _run(
     thetas, contacts, inits = [], [], []
 
     for f0 in focal_starts:
-        if prepared and f0 in prepared:
-            lift, plane = prepared[f0]
-            lift = np.concatenate([lift, np.full((pad, *lift.shape[1:]), np.nan, np.float32)])
-        else:
-            lift, plane = _floor_lift(params, x2d, valid_p, size, f0, assumed, fixed, cache=cache)
+        lift, plane = _floor_lift(params, x2d, valid_p, size, f0, assumed, fixed, cache=cache)
         root_uv = np.zeros((Tp, P, 2), np.float32)
         logz = np.zeros((Tp, P), np.float32)
         dirs = np.zeros((Tp, P, 16, 3), np.float32)
@@ -1263,7 +1253,7 @@ def _run(
             blen = np.linalg.norm(bones, axis=-1)
             d = bones / np.maximum(blen[..., None], 1e-6)
             if LIFT_SMOOTH:
-                d = _smooth_within(d, seg[:, p], LIFT_SMOOTH)
+                d = _smooth_within(d, link[:, p], LIFT_SMOOTH)
                 d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-6)
             dirs[:, p] = d
             med = np.median(blen[v], axis=0)
